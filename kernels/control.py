@@ -1,0 +1,77 @@
+"""Robot command and low-level PD control (Bumpybot: omnidirectional base, camera fixed to the body).
+
+Actions (N, 3) in [-1, 1]: a0 -> desired speed v_d = (a0 + 1) / 2 * v_max [m/s]; a1 -> desired motion
+heading theta_d = yaw + pi * a1 [rad] (relative to the camera heading, so the policy reasons in its own
+frame); a2 -> desired camera heading psi_d = yaw + (pi / 4) * a2 [rad]. The paper's command is then
+xdot_d = v_d (cos theta_d, sin theta_d) in the world frame. The PD controller below tracks xdot_d and psi_d
+with the drive's force and torque limits (mass * a_max, inertia * alpha_max): a fast robot that is told
+to stop still needs v^2 / (2 a_max) to do so, which is where the paper's "mechanical failures" come from.
+"""
+
+import warp as wp
+
+from kernels.geometry import wrap_angle, yaw_of
+
+
+@wp.kernel
+def actions_to_command(
+    actions: wp.array2d(dtype=float),              # (N, 3), raw from the learner
+    body_q: wp.array(dtype=wp.transform),
+    robot_body: wp.array(dtype=wp.int32),
+    max_speed: float,
+    # outputs
+    cmd_vel: wp.array(dtype=wp.vec2),               # world-frame desired velocity [m/s]
+    cmd_yaw: wp.array(dtype=float),                 # desired yaw [rad]
+    actions_clean: wp.array2d(dtype=float),         # sanitised, clamped actions
+    bad_action_count: wp.array(dtype=wp.int32),     # (1,) non-finite actions replaced by 0
+):
+    w = wp.tid()
+    a = wp.vec3(0.0, 0.0, 0.0)
+    for i in range(3):
+        x = actions[w, i]
+        if not wp.isfinite(x):
+            wp.atomic_add(bad_action_count, 0, 1)
+            x = 0.0
+        a[i] = wp.clamp(x, -1.0, 1.0)
+        actions_clean[w, i] = a[i]
+    yaw = yaw_of(wp.transform_get_rotation(body_q[robot_body[w]]))
+    v_d = 0.5 * (a[0] + 1.0) * max_speed
+    theta = yaw + wp.pi * a[1]
+    cmd_vel[w] = wp.vec2(v_d * wp.cos(theta), v_d * wp.sin(theta))
+    cmd_yaw[w] = wrap_angle(yaw + 0.25 * wp.pi * a[2])
+
+
+@wp.kernel
+def robot_pd_drive(
+    body_q: wp.array(dtype=wp.transform),
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    robot_body: wp.array(dtype=wp.int32),
+    cmd_vel: wp.array(dtype=wp.vec2),
+    cmd_yaw: wp.array(dtype=float),
+    mass: float,
+    inertia_z: float,
+    velocity_kp: float,
+    max_accel: float,
+    heading_kp: float,
+    heading_kd: float,
+    max_yaw_rate: float,
+    max_yaw_accel: float,
+    body_f: wp.array(dtype=wp.spatial_vector),
+):
+    """Wrench of the omni drive: saturated PD on velocity (linear) and on heading (yaw)."""
+    w = wp.tid()
+    rb = robot_body[w]
+    qd = body_qd[rb]
+    v = wp.spatial_top(qd)
+    omega = wp.spatial_bottom(qd)[2]
+    acc = (cmd_vel[w] - wp.vec2(v[0], v[1])) * velocity_kp
+    na = wp.length(acc)
+    if na > max_accel:
+        acc = acc * (max_accel / na)
+    yaw = yaw_of(wp.transform_get_rotation(body_q[rb]))
+    err = wrap_angle(cmd_yaw[w] - yaw)
+    omega_d = wp.clamp(heading_kp / wp.max(heading_kd, 1.0e-3) * err, -max_yaw_rate, max_yaw_rate)
+    alpha = wp.clamp(heading_kd * (omega_d - omega), -max_yaw_accel, max_yaw_accel)
+    f = body_f[rb]
+    body_f[rb] = f + wp.spatial_vector(wp.vec3(acc[0] * mass, acc[1] * mass, 0.0),
+                                       wp.vec3(0.0, 0.0, alpha * inertia_z))

@@ -1,0 +1,397 @@
+"""Typed configuration for warpcrowd: one tree of plain dataclasses (scene, crowd, robot, camera, task, train).
+
+Every field carries its unit in the name or the comment. ``validate()`` checks every value against its
+allowed range and raises :class:`ConfigError` naming the field, the value and the range; it is called
+by ``__post_init__`` so an invalid config can never be constructed. Defaults are the paper's numbers
+(see DESIGN.md) unless a comment says where a value comes from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """An out-of-range or malformed configuration value. The message names the field and its range."""
+
+
+def _check(name: str, value: Any, lo: float | None = None, hi: float | None = None, *, lo_open=False,
+           hi_open=False, integer=False) -> None:
+    if integer and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ConfigError(f"{name} must be an integer, got {value!r}")
+    if not integer and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        raise ConfigError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(float(value)):
+        raise ConfigError(f"{name} must be finite, got {value!r}")
+    lo_s = "-inf" if lo is None else f"{lo}"
+    hi_s = "inf" if hi is None else f"{hi}"
+    rng = f"{'(' if lo_open else '['}{lo_s}, {hi_s}{')' if hi_open else ']'}"
+    bad = (lo is not None and (value <= lo if lo_open else value < lo)) or \
+          (hi is not None and (value >= hi if hi_open else value > hi))
+    if bad:
+        raise ConfigError(f"{name}={value!r} is out of range; allowed {rng}")
+
+
+class _Validated:
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:  # overridden
+        pass
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class SceneConfig(_Validated):
+    """Hallway set. Stages are generated (seeded) into ``stage_dir`` or read from ``stage_paths``."""
+
+    num_layouts: int = 16                 # distinct hallway stages shared by all worlds
+    layout_seed: int = 0                  # generator seed of the hallway set
+    stage_dir: str | None = None          # where generated .usda stages are written/read (None: a cache dir)
+    stage_paths: list[str] = field(default_factory=list)   # explicit stages (overrides generation)
+    max_boxes: int = 24                   # static box slots per world (walls, pillars, benches)
+    grid_resolution_m: float = 0.1        # occupancy grid cell size for the planner [m]
+
+    def validate(self):
+        _check("scene.num_layouts", self.num_layouts, 1, 4096, integer=True)
+        _check("scene.layout_seed", self.layout_seed, 0, 2**31 - 1, integer=True)
+        _check("scene.max_boxes", self.max_boxes, 4, 256, integer=True)
+        _check("scene.grid_resolution_m", self.grid_resolution_m, 0.02, 0.5)
+
+
+@dataclass
+class PedestrianBodyConfig(_Validated):
+    """Adult pedestrian: torso capsule on a planar root, two leg capsules on soft 2-axis hips.
+
+    Proportions from Winter, *Biomechanics and Motor Control of Human Movement* (4th ed., 2009), Table 4.1
+    for a 1.75 m, 75 kg adult: legs (thigh + shank + foot) 16.1 % of mass each, trunk+head+arms 67.8 %.
+    """
+
+    mass_kg: float = 75.0
+    hip_height_m: float = 0.90
+    torso_radius_m: float = 0.17          # shoulder half-width ~0.2 m, chest depth ~0.25 m
+    torso_half_height_m: float = 0.28     # torso cylinder part; top of head ~1.75 m with radius
+    leg_radius_m: float = 0.07
+    hip_offset_m: float = 0.10            # lateral distance of each hip from the body axis
+    hip_stiffness_Nm_per_rad: float = 400.0   # soft hips: a 100 N push at knee height bends ~7 deg
+    hip_damping_Nms_per_rad: float = 40.0
+    lean_stiffness_Nm_per_rad: float = 1500.0  # torso lean about the pelvis (ankle/hip strategy lumped)
+    lean_damping_Nms_per_rad: float = 150.0
+    hip_limit_rad: float = 0.6
+
+    def validate(self):
+        _check("pedestrian.mass_kg", self.mass_kg, 20.0, 200.0)
+        _check("pedestrian.hip_height_m", self.hip_height_m, 0.4, 1.3)
+        _check("pedestrian.torso_radius_m", self.torso_radius_m, 0.05, 0.4)
+        _check("pedestrian.torso_half_height_m", self.torso_half_height_m, 0.05, 0.6)
+        _check("pedestrian.leg_radius_m", self.leg_radius_m, 0.02, 0.2)
+        _check("pedestrian.hip_offset_m", self.hip_offset_m, 0.0, 0.3)
+        _check("pedestrian.hip_stiffness_Nm_per_rad", self.hip_stiffness_Nm_per_rad, 0.0, 1e6, lo_open=True)
+        _check("pedestrian.hip_damping_Nms_per_rad", self.hip_damping_Nms_per_rad, 0.0, 1e5)
+        _check("pedestrian.lean_stiffness_Nm_per_rad", self.lean_stiffness_Nm_per_rad, 0.0, 1e6, lo_open=True)
+        _check("pedestrian.lean_damping_Nms_per_rad", self.lean_damping_Nms_per_rad, 0.0, 1e5)
+        _check("pedestrian.hip_limit_rad", self.hip_limit_rad, 0.05, 1.5)
+
+
+@dataclass
+class CrowdConfig(_Validated):
+    """Social force crowd (Helbing & Molnar 1995; body terms of Helbing, Farkas & Vicsek 2000)."""
+
+    max_pedestrians: int = 48             # fixed slots per world; unused ones are parked
+    density_ppm2: float = 1.0             # persons per m^2 of free hallway area (training default)
+    density_range_ppm2: tuple[float, float] | None = None   # per-episode uniform draw; overrides density
+    desired_speed_mean_mps: float = 1.34  # Henderson 1971 / Helbing & Molnar
+    desired_speed_std_mps: float = 0.26
+    desired_speed_min_mps: float = 0.5
+    desired_speed_max_mps: float = 2.0
+    relaxation_time_s: float = 0.5
+    repulsion_strength_N: float = 2000.0  # A in HFV 2000
+    repulsion_range_m: float = 0.08       # B in HFV 2000
+    body_force_N_per_m: float = 1.2e5     # k in HFV 2000 (only on overlap; physics contacts also act)
+    wall_repulsion_strength_N: float = 2000.0
+    wall_repulsion_range_m: float = 0.08
+    robot_repulsion_strength_N: float = 1000.0
+    robot_repulsion_range_m: float = 0.3
+    anisotropy: float = 0.3               # weight of interactions behind a pedestrian (lambda)
+    standing_fraction: float = 0.2        # pedestrians standing/waiting (subway platform)
+    inattentive_fraction: float = 0.2     # pedestrians that ignore the robot (phones, facing away)
+    bidirectional: bool = True            # two opposing streams along the hallway
+    goal_reached_radius_m: float = 0.5
+    max_drive_force_N: float = 400.0      # cap on the self-driven force of one person
+
+    def validate(self):
+        _check("crowd.max_pedestrians", self.max_pedestrians, 0, 512, integer=True)
+        _check("crowd.density_ppm2", self.density_ppm2, 0.0, 4.0)
+        if self.density_range_ppm2 is not None:
+            if len(self.density_range_ppm2) != 2:
+                raise ConfigError(f"crowd.density_range_ppm2 must be (low, high), got {self.density_range_ppm2!r}")
+            lo, hi = self.density_range_ppm2
+            _check("crowd.density_range_ppm2[0]", lo, 0.0, 4.0)
+            _check("crowd.density_range_ppm2[1]", hi, lo, 4.0)
+        _check("crowd.desired_speed_mean_mps", self.desired_speed_mean_mps, 0.0, 3.0)
+        _check("crowd.desired_speed_std_mps", self.desired_speed_std_mps, 0.0, 1.0)
+        _check("crowd.desired_speed_min_mps", self.desired_speed_min_mps, 0.0, 3.0)
+        _check("crowd.desired_speed_max_mps", self.desired_speed_max_mps, self.desired_speed_min_mps, 3.0)
+        _check("crowd.relaxation_time_s", self.relaxation_time_s, 0.05, 5.0)
+        for n in ("repulsion_strength_N", "wall_repulsion_strength_N", "robot_repulsion_strength_N"):
+            _check(f"crowd.{n}", getattr(self, n), 0.0, 1e5)
+        for n in ("repulsion_range_m", "wall_repulsion_range_m", "robot_repulsion_range_m"):
+            _check(f"crowd.{n}", getattr(self, n), 0.0, 5.0, lo_open=True)
+        _check("crowd.body_force_N_per_m", self.body_force_N_per_m, 0.0, 1e7)
+        _check("crowd.anisotropy", self.anisotropy, 0.0, 1.0)
+        _check("crowd.standing_fraction", self.standing_fraction, 0.0, 1.0)
+        _check("crowd.inattentive_fraction", self.inattentive_fraction, 0.0, 1.0)
+        _check("crowd.goal_reached_radius_m", self.goal_reached_radius_m, 0.05, 5.0)
+        _check("crowd.max_drive_force_N", self.max_drive_force_N, 0.0, 1e4, lo_open=True)
+
+
+@dataclass
+class RobotConfig(_Validated):
+    """Bumpybot-like omnidirectional base (a round base with torque-sensing omni wheels).
+
+    Values for an indoor service base of this class: radius 0.3 m and 0.5 m body height, 40 kg, top speed
+    1.2 m/s (below a walking pedestrian's 1.34 m/s), 1.5 m/s^2 acceleration (comparable bases such as
+    the Clearpath Ridgeback list 1.1 m/s, 40-135 kg; the paper gives no numbers). The drive saturates at
+    ``max_force_N`` = mass * max_accel, which is what makes "mechanical failures" possible.
+    The bumper is a foam skin: 3 N/mm, in series with the human body region's stiffness in contact.
+    """
+
+    radius_m: float = 0.30
+    height_m: float = 0.50
+    mass_kg: float = 40.0
+    max_speed_mps: float = 1.2
+    max_accel_mps2: float = 1.5
+    max_yaw_rate_radps: float = 2.0
+    max_yaw_accel_radps2: float = 6.0
+    velocity_kp_per_s: float = 8.0        # PD on velocity: a = kp (v_d - v), saturated
+    heading_kp_per_s2: float = 30.0       # PD on yaw: alpha = kp (psi_d - psi) - kd omega
+    heading_kd_per_s: float = 10.0
+    bumper_stiffness_N_per_m: float = 3000.0
+    bumper_damping_Ns_per_m: float = 0.0  # extra contact damping [N s/m] (0: purely elastic, ISO Annex A)
+
+    def validate(self):
+        _check("robot.radius_m", self.radius_m, 0.1, 1.0)
+        _check("robot.height_m", self.height_m, 0.1, 2.0)
+        _check("robot.mass_kg", self.mass_kg, 1.0, 500.0)
+        _check("robot.max_speed_mps", self.max_speed_mps, 0.0, 5.0, lo_open=True)
+        _check("robot.max_accel_mps2", self.max_accel_mps2, 0.0, 20.0, lo_open=True)
+        _check("robot.max_yaw_rate_radps", self.max_yaw_rate_radps, 0.0, 20.0, lo_open=True)
+        _check("robot.max_yaw_accel_radps2", self.max_yaw_accel_radps2, 0.0, 100.0, lo_open=True)
+        _check("robot.velocity_kp_per_s", self.velocity_kp_per_s, 0.0, 200.0, lo_open=True)
+        _check("robot.heading_kp_per_s2", self.heading_kp_per_s2, 0.0, 1e4, lo_open=True)
+        _check("robot.heading_kd_per_s", self.heading_kd_per_s, 0.0, 1e3)
+        _check("robot.bumper_stiffness_N_per_m", self.bumper_stiffness_N_per_m, 0.0, 1e7, lo_open=True)
+        _check("robot.bumper_damping_Ns_per_m", self.bumper_damping_Ns_per_m, 0.0, 1e5)
+
+
+@dataclass
+class CameraConfig(_Validated):
+    """Depth camera modelled on an Intel RealSense D435 (87 x 58 deg FOV, 0.28 m min-Z at 848x480, 10 m).
+
+    Mounted at the robot's front rim on a mast, pitched down, turning with the robot body (camera heading).
+    With 0.8 m height and 10 deg pitch the lowest ray meets the floor ~0.99 m ahead, so lower legs closer
+    than ~0.25 m are out of view, like the paper's robot.
+    """
+
+    width_px: int = 64
+    height_px: int = 48
+    hfov_deg: float = 87.0
+    vfov_deg: float = 58.0
+    min_range_m: float = 0.28
+    max_range_m: float = 10.0
+    mount_height_m: float = 0.80
+    mount_forward_m: float = 0.30         # from the robot centre (on the rim by default)
+    pitch_down_deg: float = 10.0
+    history: int = 4                      # depth frames kept per world (K)
+    noise_std_m_per_m2: float = 0.001     # axial noise sigma = c * z^2 (structured-light/stereo model)
+    dropout_prob: float = 0.01            # per-pixel invalid probability
+    extra_cameras: list[str] = field(default_factory=list)  # "down" (45 deg down-angled), "rear"
+
+    def validate(self):
+        _check("camera.width_px", self.width_px, 1, 1024, integer=True)
+        _check("camera.height_px", self.height_px, 1, 1024, integer=True)
+        _check("camera.hfov_deg", self.hfov_deg, 1.0, 179.0)
+        _check("camera.vfov_deg", self.vfov_deg, 1.0, 179.0)
+        _check("camera.min_range_m", self.min_range_m, 0.0, 5.0)
+        _check("camera.max_range_m", self.max_range_m, self.min_range_m, 100.0, lo_open=True)
+        _check("camera.mount_height_m", self.mount_height_m, 0.05, 3.0)
+        _check("camera.mount_forward_m", self.mount_forward_m, 0.0, 2.0)
+        _check("camera.pitch_down_deg", self.pitch_down_deg, -45.0, 89.0)
+        _check("camera.history", self.history, 1, 32, integer=True)
+        _check("camera.noise_std_m_per_m2", self.noise_std_m_per_m2, 0.0, 1.0)
+        _check("camera.dropout_prob", self.dropout_prob, 0.0, 1.0)
+        for c in self.extra_cameras:
+            if c not in ("down", "rear"):
+                raise ConfigError(f"camera.extra_cameras entry {c!r} is unknown; allowed 'down', 'rear'")
+
+
+@dataclass
+class PhysicsConfig(_Validated):
+    """Rates of the paper: control 10 Hz; physics 100 Hz with 4 substeps (400 Hz updates)."""
+
+    control_hz: float = 10.0
+    physics_hz: float = 100.0
+    substeps: int = 4
+    xpbd_iterations: int = 4
+    nan_guard: bool = True                # detect non-finite / exploding worlds and reset them
+    max_body_speed_mps: float = 20.0      # a body faster than this marks its world as exploded
+
+    def validate(self):
+        _check("physics.control_hz", self.control_hz, 0.5, 100.0)
+        _check("physics.physics_hz", self.physics_hz, self.control_hz, 2000.0)
+        ratio = self.physics_hz / self.control_hz
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ConfigError(f"physics.physics_hz={self.physics_hz} must be an integer multiple of "
+                              f"physics.control_hz={self.control_hz}")
+        _check("physics.substeps", self.substeps, 1, 64, integer=True)
+        _check("physics.xpbd_iterations", self.xpbd_iterations, 1, 64, integer=True)
+        _check("physics.max_body_speed_mps", self.max_body_speed_mps, 1.0, 1e3)
+
+    @property
+    def substeps_per_control_step(self) -> int:
+        return int(round(self.physics_hz / self.control_hz)) * self.substeps
+
+    @property
+    def dt_substep_s(self) -> float:
+        return 1.0 / (self.physics_hz * self.substeps)
+
+
+@dataclass
+class ContactConfig(_Validated):
+    """Human-robot contact: compliant, after ISO/TS 15066:2016 Annex A (Table A.2 body model)."""
+
+    pain_threshold_N: float = 130.0       # lower leg, quasi-static (the paper's criterion)
+    region_thresholds: bool = False       # also report per-region ratios (ISO/TS 15066 Table A.2)
+
+    def validate(self):
+        _check("contact.pain_threshold_N", self.pain_threshold_N, 0.0, 1e4, lo_open=True)
+
+
+@dataclass
+class RewardConfig(_Validated):
+    """Reward scales (legged_gym style: each term a named function in warpcrowd/rewards.py)."""
+
+    progress: float = 2.0                 # per metre of progress along the path
+    path_deviation: float = -0.1          # per metre away from the path, per step
+    disturbance: float = -1.0             # per unit of contact_force_ratio (peak force / 130 N), per step
+    violation: float = -10.0              # once, when 130 N is exceeded (ends the episode)
+    goal: float = 10.0                    # once, on reaching the goal
+    time: float = -0.01                   # per step (switch off with 0)
+    action_rate: float = -0.01            # smoothness: squared change of normalised actions (0 = off)
+
+    def validate(self):
+        for f in dataclasses.fields(self):
+            _check(f"reward.{f.name}", getattr(self, f.name), -1e4, 1e4)
+
+
+@dataclass
+class TaskConfig(_Validated):
+    goal_distance_m: float = 5.0          # goal placed this far ahead along the hallway (paper)
+    goal_radius_m: float = 0.5
+    episode_length_s: float = 30.0        # time limit (paper's slowest bin: 16.3 s mean, sigma 6.9)
+    num_waypoints: int = 5                # next waypoints in the robot frame
+    waypoint_spacing_m: float = 0.5
+    human_label_cap_m: float = 10.0       # aux target when no human is in view
+    wall_label_cap_m: float = 5.0
+    episodes_per_layout: int = 32         # cached start/goal/A* paths per hallway
+    density_levels_ppm2: list[float] = field(default_factory=list)  # eval grid (set by eval)
+
+    def validate(self):
+        _check("task.goal_distance_m", self.goal_distance_m, 0.5, 50.0)
+        _check("task.goal_radius_m", self.goal_radius_m, 0.05, 5.0)
+        _check("task.episode_length_s", self.episode_length_s, 1.0, 3600.0)
+        _check("task.num_waypoints", self.num_waypoints, 1, 64, integer=True)
+        _check("task.waypoint_spacing_m", self.waypoint_spacing_m, 0.05, 5.0)
+        _check("task.human_label_cap_m", self.human_label_cap_m, 0.1, 100.0)
+        _check("task.wall_label_cap_m", self.wall_label_cap_m, 0.1, 100.0)
+        _check("task.episodes_per_layout", self.episodes_per_layout, 1, 4096, integer=True)
+
+
+@dataclass
+class TrainConfig(_Validated):
+    max_steps: int = 5_000_000            # control steps over all worlds (paper: 5M)
+    num_steps_per_env: int = 24
+    learning_rate: float = 3e-4
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    entropy_coef: float = 0.005
+    aux_loss_coef: float = 1.0
+    gamma: float = 0.99
+    lam: float = 0.95
+    save_interval: int = 50
+    mixed_precision: bool = False
+
+    def validate(self):
+        _check("train.max_steps", self.max_steps, 1, 10**12, integer=True)
+        _check("train.num_steps_per_env", self.num_steps_per_env, 1, 4096, integer=True)
+        _check("train.learning_rate", self.learning_rate, 0.0, 1.0, lo_open=True)
+        _check("train.num_learning_epochs", self.num_learning_epochs, 1, 100, integer=True)
+        _check("train.num_mini_batches", self.num_mini_batches, 1, 4096, integer=True)
+        _check("train.entropy_coef", self.entropy_coef, 0.0, 1.0)
+        _check("train.aux_loss_coef", self.aux_loss_coef, 0.0, 100.0)
+        _check("train.gamma", self.gamma, 0.0, 1.0)
+        _check("train.lam", self.lam, 0.0, 1.0)
+        _check("train.save_interval", self.save_interval, 1, 10**6, integer=True)
+
+
+@dataclass
+class WarpCrowdConfig(_Validated):
+    """The whole task tree. ``num_envs`` worlds on ``device`` ("cuda", "cuda:0", "cpu" or None = best)."""
+
+    num_envs: int = 200
+    device: str | None = None
+    seed: int = 0
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    pedestrian: PedestrianBodyConfig = field(default_factory=PedestrianBodyConfig)
+    crowd: CrowdConfig = field(default_factory=CrowdConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def validate(self):
+        _check("num_envs", self.num_envs, 1, 1 << 20, integer=True)
+        _check("seed", self.seed, 0, 2**31 - 1, integer=True)
+        if self.device is not None:
+            from warpcrowd.device import check_device_name
+            check_device_name(self.device)
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, _Validated):
+                v.validate()
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "WarpCrowdConfig":
+        """Build from a nested dict (e.g. a checkpoint's stored config); unknown keys are errors."""
+        kwargs = {}
+        hints = {f.name: f for f in dataclasses.fields(cls)}
+        for k, v in d.items():
+            if k not in hints:
+                raise ConfigError(f"unknown config key {k!r}; allowed {sorted(hints)}")
+            sub = _SUBCONFIGS.get(k)
+            if sub is not None:
+                if not isinstance(v, dict):
+                    raise ConfigError(f"config key {k!r} must be a mapping, got {type(v).__name__}")
+                names = {f.name for f in dataclasses.fields(sub)}
+                unknown = set(v) - names
+                if unknown:
+                    raise ConfigError(f"unknown keys {sorted(unknown)} in {k!r}; allowed {sorted(names)}")
+                if k == "crowd" and v.get("density_range_ppm2") is not None:
+                    v = dict(v, density_range_ppm2=tuple(v["density_range_ppm2"]))
+                kwargs[k] = sub(**v)
+            else:
+                kwargs[k] = v
+        return cls(**kwargs)
+
+
+_SUBCONFIGS = {"scene": SceneConfig, "pedestrian": PedestrianBodyConfig, "crowd": CrowdConfig,
+               "robot": RobotConfig, "camera": CameraConfig, "physics": PhysicsConfig,
+               "contact": ContactConfig, "reward": RewardConfig, "task": TaskConfig, "train": TrainConfig}
