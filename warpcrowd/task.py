@@ -1,0 +1,336 @@
+"""The navigation task as an IsaacGym-like vectorised environment for rsl-rl-lib 5.5.1 (``VecEnv``).
+
+One control step (see DESIGN.md): actions -> command kernel -> 40 substeps (crowd drive, robot PD,
+compliant contact, collide, XPBD) -> contact reduction -> rewards / terminations (torch, on the device)
+-> masked reset of finished worlds -> depth render into the ring buffer -> aux labels -> observations.
+
+Episodes (as in the paper): the robot starts on the hallway's route, the goal lies 5 m ahead along it,
+the path is A* on the empty map (cached per layout, see ``warpcrowd.planner``). An episode ends with a
+violation (a person felt more than 130 N: failure), at the goal (success), or at the time limit
+``task.episode_length_s`` (30 s; success if no violation: "stopping without a violation is a success").
+Worlds whose physics blew up are reset, counted, and reported as time-outs.
+
+Observation groups (fresh tensors each step; rsl-rl keeps references):
+  depth (N, K, H, W)   normalised depth history, oldest first, 0 = invalid pixel
+  state (N, 9)         robot velocity in its frame (2) [m/s], yaw rate [rad/s], previous actions (3),
+                       goal distance [m], goal direction in the robot frame (cos, sin)
+  waypoints (N, 2*W)   next W path points, ``waypoint_spacing_m`` apart, in the robot frame [m]
+  contact (N, 6)       peak force ratio (F / 130 N), its direction in the robot frame (2), people in
+                       contact / 4, impulse [N s] / 10, wall force ratio — what Bumpybot's torque-sensing
+                       wheels measure
+  privileged (N, 34)   critic only: 8 nearest people (robot-frame position and velocity), ratio, count
+  aux_targets (N, 3)   wall left, wall right, nearest human in view, normalised by their caps
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time
+
+import numpy as np
+import torch
+import warp as wp
+from tensordict import TensorDict
+
+from rsl_rl.env import VecEnv
+from warpcrowd import rewards as reward_terms
+from warpcrowd.config import ConfigError, WarpCrowdConfig
+from warpcrowd.device import resolve_device
+from warpcrowd.planner import build_episode_table
+from warpcrowd.sensors import AuxLabels, DepthSensor
+from warpcrowd.world import PED_FOOTPRINT_RADIUS_M, CrowdWorld
+
+NUM_NEAREST = 8
+LOG_KEYS = ("success", "violation", "goal_reached", "timeout", "peak_force_N", "time_to_goal_s",
+            "time_in_contact_s", "impulse_Ns", "density_ppm2", "episode_return")
+
+
+def load_layouts(scene_cfg, generate_if_missing: bool = True):
+    """Hallway layouts read back from USD stages (the source of truth).
+
+    ``scene.stage_paths`` if given; otherwise ``scene.num_layouts`` stages generated with ``layout_seed``
+    into ``scene.stage_dir`` (or a cache folder), written once and read back with pxr.
+    """
+    from scenes_usd.generate import generate_set
+    from scenes_usd.usd_io import load_layouts as read_all, write_stage
+
+    if scene_cfg.stage_paths:
+        return read_all(scene_cfg.stage_paths)
+    out = scene_cfg.stage_dir or os.path.join(
+        os.environ.get("WARPCROWD_CACHE", os.path.join(tempfile.gettempdir(), "warpcrowd_stages")),
+        f"seed{scene_cfg.layout_seed}_n{scene_cfg.num_layouts}_b{scene_cfg.max_boxes}")
+    paths = [os.path.join(out, f"hallway_{i:03d}.usda") for i in range(scene_cfg.num_layouts)]
+    if not all(os.path.exists(p) for p in paths):
+        if not generate_if_missing:
+            raise FileNotFoundError(f"hallway stages missing in {out}")
+        os.makedirs(out, exist_ok=True)
+        for p, lay in zip(paths, generate_set(scene_cfg.num_layouts, scene_cfg.layout_seed,
+                                              max_boxes=scene_cfg.max_boxes)):
+            tmp = p + ".tmp.usda"
+            write_stage(lay, tmp)
+            os.replace(tmp, p)
+    return read_all(paths)
+
+
+class WarpCrowdEnv(VecEnv):
+    """``num_envs`` worlds of the contact-based crowd navigation task on one device."""
+
+    def __init__(self, cfg: WarpCrowdConfig, layouts=None):
+        cfg.validate()
+        self.cfg = cfg
+        self.device = resolve_device(cfg.device)
+        wp.init()
+        self.num_envs = N = cfg.num_envs
+        self.num_actions = 3
+        self.step_dt = 1.0 / cfg.physics.control_hz
+        self.max_episode_length = int(round(cfg.task.episode_length_s / self.step_dt))
+        self.layouts = layouts if layouts is not None else load_layouts(cfg.scene)
+        t0 = time.perf_counter()
+        self.episodes = build_episode_table(self.layouts, episodes_per_layout=cfg.task.episodes_per_layout,
+                                            goal_distance_m=cfg.task.goal_distance_m,
+                                            robot_radius_m=cfg.robot.radius_m, seed=cfg.seed)
+        self.planning_time_s = time.perf_counter() - t0
+        self.world = CrowdWorld(cfg, self.layouts, self.episodes, self.device)
+        self.depth = DepthSensor(self.world.model, cfg.camera, self.world.robot_body, seed=cfg.seed,
+                                 device=self.device)
+        self.labels = AuxLabels(N, cfg.camera, cfg.task, PED_FOOTPRINT_RADIUS_M, self.device,
+                                robot_radius_m=cfg.robot.radius_m)
+        dev = self.device
+        self._ped_xy = torch.zeros((N, cfg.crowd.max_pedestrians, 2), device=dev)
+        L, E, Pm, _ = self.episodes.path_xy.shape
+        self._paths = torch.as_tensor(self.episodes.path_xy.reshape(L * E, Pm, 2), device=dev, dtype=torch.float32)
+        self._path_len = torch.as_tensor(self.episodes.path_len.reshape(-1), device=dev, dtype=torch.long)
+        seg = torch.linalg.norm(self._paths[:, 1:] - self._paths[:, :-1], dim=-1)
+        self._path_cum = torch.cat([torch.zeros(L * E, 1, device=dev), torch.cumsum(seg, dim=1)], dim=1)
+        self._num_episodes = E
+        self.episode_length_buf = torch.zeros(N, dtype=torch.long, device=dev)
+        self.path_idx = torch.zeros(N, dtype=torch.long, device=dev)
+        self.progress_m = torch.zeros(N, device=dev)
+        self.prev_actions = torch.zeros((N, 3), device=dev)
+        self.actions = torch.zeros((N, 3), device=dev)
+        self.ep = {k: torch.zeros(N, device=dev) for k in ("return", "peak_force_N", "contact_s", "impulse_Ns")}
+        self._log_sum = {k: torch.zeros((), device=dev) for k in LOG_KEYS}
+        self._log_cnt = {k: torch.zeros((), device=dev) for k in LOG_KEYS}
+        self._log_every = cfg.train.num_steps_per_env
+        self._steps = 0
+        self.reward_names = reward_terms.active_terms(cfg.reward)
+        self._reward_sum = {k: torch.zeros((), device=dev) for k in self.reward_names}
+        all_mask = torch.ones(N, dtype=torch.int32, device=dev)
+        self._reset_worlds(all_mask)
+        self._render_and_label(all_mask)
+        self._obs = self._observations(torch.zeros(N, dtype=torch.bool, device=dev))
+
+    # ------------------------------------------------------------------ torch views
+    def _tq(self):
+        s = self.world.state_0
+        return wp.to_torch(s.body_q), wp.to_torch(s.body_qd)
+
+    def robot_pose(self):
+        """(x, y, yaw) [m, rad] and planar velocity (vx, vy, omega) of every robot, torch (N, 3) each."""
+        bq, bqd = self._tq()
+        rb = wp.to_torch(self.world.robot_body).long()
+        q = bq[rb]
+        yaw = torch.atan2(2 * (q[:, 6] * q[:, 5] + q[:, 3] * q[:, 4]), 1 - 2 * (q[:, 4] ** 2 + q[:, 5] ** 2))
+        v = bqd[rb]
+        return torch.stack([q[:, 0], q[:, 1], yaw], 1), torch.stack([v[:, 0], v[:, 1], v[:, 5]], 1)
+
+    def pedestrian_state(self):
+        """Torso xy (N, P, 2), planar velocity (N, P, 2) and the active mask (N, P) bool."""
+        bq, bqd = self._tq()
+        fb = wp.to_torch(self.world.ped_first_body).long()
+        return bq[fb][..., :2], bqd[fb][..., :2], wp.to_torch(self.world.ped_active).bool()
+
+    # ------------------------------------------------------------------ resets
+    def _reset_worlds(self, mask_i32: torch.Tensor):
+        mask_wp = wp.from_torch(mask_i32.contiguous(), dtype=wp.int32)
+        self.world.reset(mask_wp)
+        self.depth.reset(mask_wp)
+        m = mask_i32.bool()
+        lay = wp.to_torch(self.world.world_layout).long()
+        epi = wp.to_torch(self.world.world_episode).long()
+        self._episode_row = torch.where(m, lay * self._num_episodes + epi,
+                                        getattr(self, "_episode_row", lay * self._num_episodes + epi))
+        self.path_idx = torch.where(m, torch.zeros_like(self.path_idx), self.path_idx)
+        self.progress_m = torch.where(m, torch.zeros_like(self.progress_m), self.progress_m)
+        self.episode_length_buf = torch.where(m, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
+        self.prev_actions = torch.where(m[:, None], torch.zeros_like(self.prev_actions), self.prev_actions)
+        for v in self.ep.values():
+            v.masked_fill_(m, 0.0)
+
+    def set_density(self, lo: float, hi: float | None = None):
+        """Density range [persons/m^2] for episodes that start from now on (a curriculum hook)."""
+        self.world.set_density(lo, hi)
+
+    # ------------------------------------------------------------------ sensing
+    def _render_and_label(self, reset_mask_i32: torch.Tensor | None):
+        self.depth.update(self.world.state_0)
+        pose, _ = self.robot_pose()
+        ped_xy, _, active = self.pedestrian_state()
+        self._ped_xy.copy_(ped_xy)
+        self.labels.compute(wp.from_torch(pose.contiguous(), dtype=wp.vec3), self.world.box_pose,
+                            self.world.box_half, wp.from_torch(self._ped_xy, dtype=wp.vec2), self.world.ped_active)
+
+    # ------------------------------------------------------------------ path geometry
+    def _path_progress(self, xy: torch.Tensor):
+        """Nearest path point (index, arc length [m]) and distance to the path [m] for every world."""
+        path = self._paths[self._episode_row]                        # (N, Pm, 2)
+        n = self._path_len[self._episode_row]
+        d = torch.linalg.norm(path - xy[:, None, :], dim=-1)
+        valid = torch.arange(path.shape[1], device=self.device)[None, :] < n[:, None]
+        d = torch.where(valid, d, torch.full_like(d, 1e6))
+        dist, idx = d.min(dim=1)
+        s = self._path_cum[self._episode_row].gather(1, idx[:, None])[:, 0]
+        return idx, s, dist, path, n
+
+    # ------------------------------------------------------------------ VecEnv API
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def step(self, actions: torch.Tensor):
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
+        a = actions.detach().to(self.device, torch.float32).contiguous()
+        w = self.world
+        w.set_actions(wp.from_torch(a))
+        w.simulate()
+        self.actions = wp.to_torch(w.actions_clean).clone()
+        self.episode_length_buf += 1
+        cfg = self.cfg
+        pose, vel = self.robot_pose()
+        idx, s, dev_m, path, n = self._path_progress(pose[:, :2])
+        goal = path.gather(1, (n - 1)[:, None, None].expand(-1, 1, 2))[:, 0]
+        goal_dist = torch.linalg.norm(goal - pose[:, :2], dim=-1)
+        peak = wp.to_torch(w.peak_force_N)
+        ratio = wp.to_torch(w.force_ratio)
+        violation = peak > cfg.contact.pain_threshold_N
+        reached = goal_dist < cfg.task.goal_radius_m
+        timeout = self.episode_length_buf >= self.max_episode_length
+        blowup = wp.to_torch(w.bad_world).bool()
+        ctx = reward_terms.StepContext(progress_delta_m=(s - self.progress_m).clamp(-1.0, 1.0), path_distance_m=dev_m,
+                                       force_ratio=ratio, violation=violation, reached=reached,
+                                       actions=self.actions, prev_actions=self.prev_actions)
+        rew, terms = reward_terms.compute(cfg.reward, ctx)
+        rew = torch.where(blowup, torch.zeros_like(rew), rew)
+        self.progress_m = torch.maximum(self.progress_m, s)
+        self.prev_actions = self.actions
+        terminated = (violation | reached) & ~blowup
+        time_outs = (timeout | blowup) & ~terminated
+        dones = terminated | time_outs
+        # episode statistics
+        self.ep["return"] += rew
+        self.ep["peak_force_N"] = torch.maximum(self.ep["peak_force_N"], peak)
+        self.ep["contact_s"] += (wp.to_torch(w.num_peds_in_contact) > 0).float() * self.step_dt
+        self.ep["impulse_Ns"] += wp.to_torch(w.impulse_Ns)
+        for k, v in terms.items():
+            self._reward_sum[k] += v.mean()
+        self._accumulate_log(dones & ~blowup, violation, reached, timeout)
+        extras = {"time_outs": time_outs, "log": self._maybe_flush_log()}
+        # masked reset of finished worlds, then sense the new state
+        done_i32 = dones.to(torch.int32)
+        self._reset_worlds(done_i32)
+        self._render_and_label(done_i32)
+        self._obs = self._observations(dones)
+        self._steps += 1
+        return self._obs, rew, dones.long(), extras
+
+    # ------------------------------------------------------------------ logging
+    def _accumulate_log(self, done, violation, reached, timeout):
+        d = done.float()
+        vals = {"success": (~violation).float(), "violation": violation.float(), "goal_reached": reached.float(),
+                "timeout": timeout.float(), "peak_force_N": self.ep["peak_force_N"],
+                "time_in_contact_s": self.ep["contact_s"], "impulse_Ns": self.ep["impulse_Ns"],
+                "density_ppm2": wp.to_torch(self.world.world_density), "episode_return": self.ep["return"]}
+        for k, v in vals.items():
+            self._log_sum[k] += (v * d).sum()
+            self._log_cnt[k] += d.sum()
+        t = self.episode_length_buf.float() * self.step_dt
+        rd = (done & reached).float()
+        self._log_sum["time_to_goal_s"] += (t * rd).sum()
+        self._log_cnt["time_to_goal_s"] += rd.sum()
+
+    def _maybe_flush_log(self) -> dict:
+        if (self._steps + 1) % self._log_every != 0:
+            return {}
+        out = {k: self._log_sum[k] / self._log_cnt[k].clamp(min=1.0) for k in LOG_KEYS}
+        out.update({f"Reward/{k}": self._reward_sum[k] / self._log_every for k in self.reward_names})
+        w = self.world
+        out["Health/physics_blowups"] = wp.to_torch(w.blowup_count)[0].float()
+        out["Health/nonfinite_actions"] = wp.to_torch(w.bad_action_count)[0].float()
+        out["Health/spawn_clamped"] = wp.to_torch(w.spawn_clamped)[0].float()
+        for k in LOG_KEYS:
+            self._log_sum[k].zero_()
+            self._log_cnt[k].zero_()
+        for k in self.reward_names:
+            self._reward_sum[k].zero_()
+        return out
+
+    # ------------------------------------------------------------------ observations
+    def _observations(self, just_reset: torch.Tensor) -> TensorDict:
+        cfg, w, N = self.cfg, self.world, self.num_envs
+        pose, vel = self.robot_pose()
+        c, sn = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
+
+        def to_robot(v):  # world-frame vectors (..., 2) -> robot frame
+            cc, ss = c.view(-1, *([1] * (v.dim() - 2))), sn.view(-1, *([1] * (v.dim() - 2)))
+            return torch.stack([cc * v[..., 0] + ss * v[..., 1], -ss * v[..., 0] + cc * v[..., 1]], -1)
+
+        idx, s, _, path, n = self._path_progress(pose[:, :2])
+        goal = path.gather(1, (n - 1)[:, None, None].expand(-1, 1, 2))[:, 0]
+        g = to_robot(goal - pose[:, :2])
+        gd = torch.linalg.norm(g, dim=-1, keepdim=True)
+        state = torch.cat([to_robot(vel[:, :2]), vel[:, 2:3], self.prev_actions, gd, g / gd.clamp(min=1e-6)], 1)
+        # waypoints: path points at arc length s + k * spacing, k = 1..W
+        W = cfg.task.num_waypoints
+        cum = self._path_cum[self._episode_row]
+        targets = s[:, None] + cfg.task.waypoint_spacing_m * torch.arange(1, W + 1, device=self.device)[None, :]
+        wi = torch.searchsorted(cum.contiguous(), targets.contiguous()).clamp(max=path.shape[1] - 1)
+        wi = torch.minimum(wi, (n - 1)[:, None])
+        wpts = path.gather(1, wi[..., None].expand(-1, -1, 2))
+        waypoints = to_robot(wpts - pose[:, None, :2]).reshape(N, 2 * W)
+        # contact sensing (zero for worlds that were just reset: their step belonged to the old episode)
+        keep = (~just_reset).float()[:, None]
+        thr = cfg.contact.pain_threshold_N
+        contact = torch.cat([
+            wp.to_torch(w.force_ratio)[:, None], wp.to_torch(w.peak_dir_robot),
+            wp.to_torch(w.num_peds_in_contact).float()[:, None] / 4.0, wp.to_torch(w.impulse_Ns)[:, None] / 10.0,
+            wp.to_torch(w.wall_peak_N)[:, None] / thr], 1) * keep
+        # privileged: nearest people in the robot frame
+        pxy, pv, active = self.pedestrian_state()
+        rel = pxy - pose[:, None, :2]
+        dist = torch.where(active, torch.linalg.norm(rel, dim=-1), torch.full(active.shape, 1e3, device=self.device))
+        k = min(NUM_NEAREST, dist.shape[1])
+        nd, ni = torch.topk(dist, k, dim=1, largest=False)
+        nrel = to_robot(rel.gather(1, ni[..., None].expand(-1, -1, 2)))
+        nvel = to_robot(pv.gather(1, ni[..., None].expand(-1, -1, 2)))
+        far = (nd > 50.0)[..., None]
+        nrel = torch.where(far, torch.full_like(nrel, 10.0), nrel)
+        nvel = torch.where(far, torch.zeros_like(nvel), nvel)
+        priv = torch.cat([nrel, nvel], -1).reshape(N, -1)
+        if k < NUM_NEAREST:
+            priv = torch.cat([priv, torch.zeros(N, 4 * (NUM_NEAREST - k), device=self.device)], 1)
+        priv = torch.cat([priv, contact[:, :1], contact[:, 3:4]], 1)
+        return TensorDict({
+            "depth": self.depth.history.clone(),
+            "state": state, "waypoints": waypoints, "contact": contact, "privileged": priv,
+            "aux_targets": self.labels.labels_norm_torch.clone(),
+        }, batch_size=[N], device=self.device)
+
+    # ------------------------------------------------------------------ convenience
+    @property
+    def unwrapped(self):
+        return self
+
+    def health_counters(self) -> dict:
+        """Host copies of the device counters (a sync; for logs and reports, not the hot path)."""
+        w = self.world
+        return {"physics_blowups": int(w.blowup_count.numpy()[0]), "nonfinite_actions": int(w.bad_action_count.numpy()[0]),
+                "spawn_clamped": int(w.spawn_clamped.numpy()[0])}
+
+
+def make_env(cfg: WarpCrowdConfig) -> WarpCrowdEnv:
+    return WarpCrowdEnv(cfg)
+
+
+__all__ = ["WarpCrowdEnv", "make_env", "load_layouts", "ConfigError", "math", "np"]
