@@ -1,0 +1,104 @@
+"""Train the contact-based crowd navigation policy with PPO (rsl-rl-lib 5.5.1).
+
+    python train/run.py --num_envs 200            # the paper: 5M steps, density 1.0, 10 Hz / 100 Hz x 4
+    python train/run.py --num_envs 4 --device cpu --max_iterations 2 --max_pedestrians 8   # a CPU smoke run
+
+Success looks like: a progress bar with control steps/s and an ETA, TensorBoard logs under
+``--log_dir`` (losses, Episode/success, Episode/goal_reached, Loss/aux, Perf/total_fps, ...),
+``model_<it>.pt`` checkpoints written atomically, and at the end ``exported/policy.pt`` (TorchScript)
+and ``exported/policy.onnx`` without the auxiliary heads.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from warpcrowd.cli import StrictParser, add_common_args, config_from_args, density_arg, run_main  # noqa: E402
+from warpcrowd.config import ConfigError  # noqa: E402
+
+
+def parse(argv=None):
+    p = StrictParser(description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
+    add_common_args(p)
+    p.add_argument("--max_steps", type=int, default=None, help="control steps over all worlds (default 5,000,000)")
+    p.add_argument("--max_iterations", type=int, default=None, help="PPO iterations (overrides --max_steps)")
+    p.add_argument("--density", type=density_arg, default=None, help="persons/m^2: a value or LOW:HIGH (default 1.0)")
+    p.add_argument("--log_dir", type=str, default=None, help="default logs/<date-time>")
+    p.add_argument("--resume", type=str, default=None, help="checkpoint to continue from (iteration and optimizer)")
+    p.add_argument("--num_steps_per_env", type=int, default=None)
+    p.add_argument("--mixed_precision", action="store_true", help="bf16 autocast in the learner")
+    p.add_argument("--no_export", action="store_true", help="skip the TorchScript/ONNX export at the end")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse(argv)
+    cfg = config_from_args(args)
+    if args.max_steps is not None:
+        cfg.train.max_steps = args.max_steps
+    if args.num_steps_per_env is not None:
+        cfg.train.num_steps_per_env = args.num_steps_per_env
+    cfg.train.mixed_precision = bool(args.mixed_precision)
+    cfg.validate()
+    if args.max_iterations is not None and args.max_iterations < 1:
+        raise ConfigError(f"--max_iterations={args.max_iterations} is out of range; allowed >= 1")
+    if args.resume is not None and not os.path.isfile(args.resume):
+        raise ConfigError(f"--resume {args.resume!r}: no such checkpoint file")
+
+    import torch
+    from tqdm import tqdm
+
+    from warpcrowd.checkpoint import WarpCrowdRunner
+    from warpcrowd.policy import export_policy, make_runner_cfg
+    from warpcrowd.task import WarpCrowdEnv
+
+    torch.manual_seed(cfg.seed)
+    log_dir = args.log_dir or os.path.join("logs", time.strftime("%Y-%m-%d_%H-%M-%S"))
+    t0 = time.perf_counter()
+    env = WarpCrowdEnv(cfg)
+    print(f"[warpcrowd] {cfg.num_envs} worlds on {env.device}; {len(env.layouts)} hallways; "
+          f"A* episode table {env.planning_time_s:.2f} s; set-up {time.perf_counter() - t0:.1f} s", flush=True)
+    runner_cfg = make_runner_cfg(cfg.train)
+    runner = WarpCrowdRunner(env, runner_cfg, log_dir=log_dir, device=env.device)
+    steps_per_it = cfg.num_envs * cfg.train.num_steps_per_env
+    if args.resume:
+        runner.load(args.resume)
+        runner.current_learning_iteration += 1        # the saved iteration is complete
+        print(f"[warpcrowd] resumed {args.resume} at iteration {runner.current_learning_iteration}")
+    done_it = runner.current_learning_iteration
+    total_it = args.max_iterations if args.max_iterations is not None else math.ceil(cfg.train.max_steps / steps_per_it)
+    todo = max(total_it - done_it, 0)
+
+    bar = tqdm(total=total_it * steps_per_it, initial=done_it * steps_per_it, unit="step", unit_scale=True,
+               desc="PPO", dynamic_ncols=True, file=sys.stdout)
+    original_log = runner.logger.log
+
+    def log_with_progress(*a, **k):                   # rsl-rl has no progress callback: wrap its logger
+        original_log(*a, **k)
+        bar.update(steps_per_it)
+
+    runner.logger.log = log_with_progress
+    t_train = time.perf_counter()
+    if todo:
+        runner.learn(todo)
+    bar.close()
+    wall = time.perf_counter() - t_train
+    final = os.path.join(log_dir, f"model_{runner.current_learning_iteration}.pt")
+    if not os.path.exists(final):
+        runner.save(final)
+    print(f"[warpcrowd] {todo} iterations, {todo * steps_per_it:,} control steps in {wall:.1f} s "
+          f"({todo * steps_per_it / max(wall, 1e-9):,.0f} steps/s); checkpoint {final}")
+    print(f"[warpcrowd] health: {env.health_counters()}")
+    if not args.no_export:
+        paths = export_policy(runner, os.path.join(log_dir, "exported"))
+        print(f"[warpcrowd] exported {paths}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_main(main))
