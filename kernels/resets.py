@@ -36,6 +36,7 @@ def reset_worlds(
     reset_count: wp.array(dtype=wp.int32),           # per world, bumps the RNG stream at each reset
     forced_layout: wp.array(dtype=wp.int32),         # -1: draw; else this layout id
     forced_episode: wp.array(dtype=wp.int32),        # -1: draw; else this episode id
+    forced_rng_key: wp.array(dtype=wp.int32),        # -1: per-world stream; else the trial's own key
     density_lo: wp.array(dtype=float),
     density_hi: wp.array(dtype=float),
     # layout bank
@@ -95,7 +96,10 @@ def reset_worlds(
         return
     cnt = reset_count[w] + 1
     reset_count[w] = cnt
-    rng = wp.rand_init(seed, w * 1000003 + cnt * 7919)
+    key = w * 1000003 + cnt * 7919
+    if forced_rng_key[w] >= 0:
+        key = forced_rng_key[w]                       # evaluation: a trial's draw is independent of its slot
+    rng = wp.rand_init(seed, key)
     L = layout_free_area.shape[0]
     lay = forced_layout[w]
     if lay < 0:

@@ -67,7 +67,8 @@ def load_layouts(scene_cfg, generate_if_missing: bool = True):
             raise FileNotFoundError(f"hallway stages missing in {out}")
         os.makedirs(out, exist_ok=True)
         for p, lay in zip(paths, generate_set(scene_cfg.num_layouts, scene_cfg.layout_seed,
-                                              max_boxes=scene_cfg.max_boxes)):
+                                              max_boxes=scene_cfg.max_boxes,
+                                              resolution_m=scene_cfg.grid_resolution_m)):
             tmp = p + ".tmp.usda"
             write_stage(lay, tmp)
             os.replace(tmp, p)
@@ -158,6 +159,16 @@ class WarpCrowdEnv(VecEnv):
         self.prev_actions = torch.where(m[:, None], torch.zeros_like(self.prev_actions), self.prev_actions)
         for v in self.ep.values():
             v.masked_fill_(m, 0.0)
+
+    def reset_trials(self, layout, episode, rng_key, density):
+        """Start a batch of evaluation trials: pin each world's hallway, episode, crowd draw and density
+        (host arrays of length N), reset every world, and return the first observations."""
+        self.world.force_episodes(layout, episode, rng_key, density)
+        all_mask = torch.ones(self.num_envs, dtype=torch.int32, device=self.device)
+        self._reset_worlds(all_mask)
+        self._render_and_label(all_mask)
+        self._obs = self._observations(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        return self._obs
 
     def set_density(self, lo: float, hi: float | None = None):
         """Density range [persons/m^2] for episodes that start from now on (a curriculum hook)."""

@@ -214,6 +214,7 @@ class CrowdWorld:
         self.reset_count = z(N, wp.int32)
         self.forced_layout = wp.full(N, -1, dtype=wp.int32, device=dev)
         self.forced_episode = wp.full(N, -1, dtype=wp.int32, device=dev)
+        self.forced_rng_key = wp.full(N, -1, dtype=wp.int32, device=dev)
         lo, hi = self.cfg.crowd.density_range_ppm2 or (self.cfg.crowd.density_ppm2,) * 2
         self.density_lo = wp.full(N, float(lo), dtype=float, device=dev)
         self.density_hi = wp.full(N, float(hi), dtype=float, device=dev)
@@ -293,12 +294,32 @@ class CrowdWorld:
         self.density_lo.assign(lo_np)
         self.density_hi.assign(hi_np)
 
+    def force_episodes(self, layout=None, episode=None, rng_key=None, density=None):
+        """Pin what the next reset draws, per world (host arrays of length N; -1 / None = draw as usual).
+
+        Used by evaluation: trial k always gets the same hallway, start/goal and crowd, whatever slot it runs in.
+        """
+        for arr, val in ((self.forced_layout, layout), (self.forced_episode, episode), (self.forced_rng_key, rng_key)):
+            if val is not None:
+                v = np.asarray(val, dtype=np.int32).reshape(self.num_worlds)
+                if arr is self.forced_layout and np.any(v >= len(self.layouts)):
+                    raise ConfigError(f"layout id {int(v.max())} is out of range; allowed [0, {len(self.layouts) - 1}]")
+                if arr is self.forced_episode and np.any(v >= self.num_episodes):
+                    raise ConfigError(f"episode id {int(v.max())} is out of range; allowed [0, {self.num_episodes - 1}]")
+                arr.assign(v)
+        if density is not None:
+            d = np.asarray(density, dtype=np.float32).reshape(self.num_worlds)
+            if not np.all(np.isfinite(d)) or np.any(d < 0) or np.any(d > MAX_SPAWN_DENSITY_PPM2):
+                raise ConfigError(f"density_ppm2 out of range; allowed [0, {MAX_SPAWN_DENSITY_PPM2:.2f}]")
+            self.density_lo.assign(d)
+            self.density_hi.assign(d)
+
     # ---------------------------------------------------------------- reset
     def reset(self, mask: wp.array):
         """Redraw hallway, episode and crowd of every world whose ``mask`` entry (int32) is non-zero."""
         c, pc = self.cfg, self.cfg.pedestrian
         wp.launch(kresets.reset_worlds, dim=self.num_worlds, device=self.device, inputs=[
-            mask, c.seed, self.reset_count, self.forced_layout, self.forced_episode, self.density_lo, self.density_hi,
+            mask, c.seed, self.reset_count, self.forced_layout, self.forced_episode, self.forced_rng_key, self.density_lo, self.density_hi,
             self.layout_box_pose, self.layout_box_half, self.layout_free_area, self.layout_candidates,
             self.layout_num_candidates, self.layout_streams, self.layout_num_streams,
             self.episode_start, self.episode_goal, self.num_episodes,
