@@ -239,6 +239,7 @@ class PhysicsConfig(_Validated):
     substeps: int = 4
     xpbd_iterations: int = 4
     nan_guard: bool = True                # detect non-finite / exploding worlds and reset them
+    cuda_graph: bool = True               # capture the physics of a control step as one CUDA graph
     max_body_speed_mps: float = 20.0      # a body faster than this marks its world as exploded
 
     def validate(self):

@@ -78,8 +78,11 @@ def load_layouts(scene_cfg, generate_if_missing: bool = True):
 class WarpCrowdEnv(VecEnv):
     """``num_envs`` worlds of the contact-based crowd navigation task on one device."""
 
-    def __init__(self, cfg: WarpCrowdConfig, layouts=None):
+    def __init__(self, cfg: WarpCrowdConfig, layouts=None, render_depth: bool = True):
+        """``render_depth=False`` skips the camera (the depth group then repeats the first frames): used to
+        time the simulation alone."""
         cfg.validate()
+        self.render_depth = render_depth
         self.cfg = cfg
         self.device = resolve_device(cfg.device)
         wp.init()
@@ -176,7 +179,9 @@ class WarpCrowdEnv(VecEnv):
 
     # ------------------------------------------------------------------ sensing
     def _render_and_label(self, reset_mask_i32: torch.Tensor | None):
-        self.depth.update(self.world.state_0)
+        if self.render_depth or not getattr(self, "_rendered_once", False):
+            self.depth.update(self.world.state_0)
+            self._rendered_once = True
         pose, _ = self.robot_pose()
         ped_xy, _, active = self.pedestrian_state()
         self._ped_xy.copy_(ped_xy)

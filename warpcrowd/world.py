@@ -116,6 +116,8 @@ class CrowdWorld:
             if len(lay.boxes) > B:
                 raise ConfigError(f"scene.max_boxes={B} is too small: layout {lay.name!r} has "
                                   f"{len(lay.boxes)} boxes; allowed >= {len(lay.boxes)}")
+        self._graph = None      # CUDA graph of one control step's physics (captured on the 2nd step)
+        self._warm = False
         self._build_model()
         self._alloc_state()
         self._upload_bank()
@@ -387,7 +389,27 @@ class CrowdWorld:
             a.zero_()
 
     def simulate(self):
-        """Advance one control step of physics (graph-capturable: fixed buffers, no host work)."""
+        """Advance one control step of physics.
+
+        On CUDA (``physics.cuda_graph``) the whole step -- 40 substeps of crowd drive, robot drive, contact,
+        collide and XPBD, then the contact reduction and the blow-up guard -- is captured once as a CUDA
+        graph and replayed: one launch per control step instead of ~1,000.
+        """
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+            return
+        want_graph = (self.cfg.physics.cuda_graph and wp.get_device(self.device).is_cuda
+                      and self.substeps_per_control % 2 == 0)
+        if want_graph and self._warm:
+            with wp.ScopedCapture(device=self.device) as cap:
+                self._simulate_eager()
+            self._graph = cap.graph
+            wp.capture_launch(self._graph)
+            return
+        self._simulate_eager()
+        self._warm = True
+
+    def _simulate_eager(self):
         self.zero_step_accumulators()
         for sub in range(self.substeps_per_control):
             s0, s1 = self.state_0, self.state_1

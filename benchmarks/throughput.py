@@ -1,0 +1,210 @@
+"""Control steps per second of warpcrowd: simulation, simulation + depth, end-to-end PPO training.
+
+    python benchmarks/throughput.py --num_envs 256 1024 4096 --density 0.0 1.0 1.6 --modes sim sim_depth train \
+        --json benchmarks/results/throughput_h100.json
+
+One control step = 40 physics substeps (crowd drive, robot drive, contact, collide every 4, XPBD) + contact
+reduction + guard + rewards/terminations + masked resets + (depth render + noise + history) + labels +
+observation assembly. ``sim`` skips only the depth render. ``train`` runs rsl-rl PPO iterations end to end
+(rollout + update) and counts control steps per wall second.
+A per-stage breakdown is measured in a separate eager pass with a device synchronisation around each stage
+(so its sum exceeds the graph-replayed step time; it shows where the time goes, not the step time).
+Results are written with the card, driver, versions, date and command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def card_info():
+    import torch
+
+    if torch.cuda.is_available():
+        name = torch.cuda.get_device_name(0)
+        try:
+            drv = subprocess.run(["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"],
+                                 capture_output=True, text=True, timeout=10).stdout.strip()
+        except Exception:  # noqa: BLE001
+            drv = "unknown"
+        return name, drv
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"CPU: {cpu} ({os.cpu_count()} cores)", "n/a"
+
+
+def versions():
+    import newton
+    import rsl_rl  # noqa: F401
+    import torch
+    import warp as wp
+    from importlib.metadata import version
+
+    return {"warp": wp.__version__, "newton": newton.__version__, "torch": torch.__version__,
+            "rsl_rl": version("rsl-rl-lib"), "python": platform.python_version()}
+
+
+def make_cfg(num_envs, density, device, peds, iters):
+    from warpcrowd.config import CrowdConfig, PhysicsConfig, SceneConfig, WarpCrowdConfig
+
+    return WarpCrowdConfig(num_envs=num_envs, device=device, scene=SceneConfig(num_layouts=16),
+                           crowd=CrowdConfig(max_pedestrians=peds, density_ppm2=density),
+                           physics=PhysicsConfig(xpbd_iterations=iters))
+
+
+def sync(device):
+    import warp as wp
+
+    wp.synchronize_device(device)
+
+
+def time_env(env, steps):
+    import torch
+
+    a = torch.zeros((env.num_envs, 3), device=env.device)
+    g = torch.Generator(device=env.device).manual_seed(0)
+    for _ in range(3):                                   # warm-up: compile, capture the graph
+        env.step(torch.rand((env.num_envs, 3), device=env.device, generator=g) * 2 - 1)
+    sync(env.device)
+    t = time.perf_counter()
+    for _ in range(steps):
+        a.uniform_(-1, 1, generator=g)
+        env.step(a)
+    sync(env.device)
+    return steps * env.num_envs / (time.perf_counter() - t)
+
+
+def stage_breakdown(env, reps=3):
+    """Milliseconds per control step of each stage, eager with a sync around each (see module doc)."""
+    import torch
+    import warp as wp
+
+    w, dev = env.world, env.device
+    st = {k: 0.0 for k in ("crowd_drive", "robot_drive_contact", "collide", "solve", "contact_reduction",
+                           "depth", "labels_obs_reward_reset")}
+
+    def timed(key, fn):
+        sync(dev)
+        t = time.perf_counter()
+        fn()
+        sync(dev)
+        st[key] += (time.perf_counter() - t) * 1e3
+
+    a = torch.zeros((env.num_envs, 3), device=dev)
+    for _ in range(reps):
+        w.set_actions(wp.from_torch(a))
+        w.zero_step_accumulators()
+        for sub in range(w.substeps_per_control):
+            s0, s1 = w.state_0, w.state_1
+            if sub % w.collide_every == 0:
+                timed("crowd_drive", lambda: w._crowd_drive(s0))
+                timed("collide", lambda: w.pipe.collide(s0, w.contacts))
+            timed("robot_drive_contact", lambda: w._substep_forces(s0))
+            timed("solve", lambda: w.solver.step(s0, s1, w.control, w.contacts, w.dt))
+            w.state_0, w.state_1 = s1, s0
+        from kernels import contact as kcontact
+        timed("contact_reduction", lambda: wp.launch(
+            kcontact.reduce_contacts_per_world, dim=w.num_worlds, device=dev,
+            inputs=[w.ped_peak_N, w.ped_peak_region, w.ped_peak_dir_robot, w.ped_contact_substeps,
+                    env.cfg.contact.pain_threshold_N],
+            outputs=[w.peak_force_N, w.peak_ped, w.peak_region, w.peak_dir_robot, w.num_peds_in_contact,
+                     w.contact_substeps_max, w.force_ratio]))
+        timed("depth", lambda: env.depth.update(w.state_0))
+        timed("labels_obs_reward_reset", lambda: env._observations(torch.zeros(env.num_envs, dtype=torch.bool, device=dev)))
+    return {k: v / reps for k, v in st.items()}
+
+
+def time_train(env, iters):
+    from warpcrowd.checkpoint import WarpCrowdRunner
+    from warpcrowd.policy import make_runner_cfg
+
+    cfg = make_runner_cfg(env.cfg.train)
+    runner = WarpCrowdRunner(env, cfg, log_dir=None, device=env.device)
+    runner.learn(1)                                       # warm-up
+    sync(env.device)
+    t = time.perf_counter()
+    runner.learn(iters)
+    sync(env.device)
+    return iters * env.num_envs * cfg["num_steps_per_env"] / (time.perf_counter() - t)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                allow_abbrev=False)
+    p.add_argument("--num_envs", type=int, nargs="+", default=[256, 1024, 4096, 8192])
+    p.add_argument("--density", type=float, nargs="+", default=[0.0, 1.0, 1.6])
+    p.add_argument("--modes", nargs="+", default=["sim", "sim_depth", "train"], choices=["sim", "sim_depth", "train"])
+    p.add_argument("--device", default=None)
+    p.add_argument("--max_pedestrians", type=int, default=48)
+    p.add_argument("--xpbd_iterations", type=int, default=4)
+    p.add_argument("--steps", type=int, default=20, help="timed control steps per point")
+    p.add_argument("--train_iters", type=int, default=3)
+    p.add_argument("--breakdown", action="store_true", help="also measure the per-stage breakdown")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+
+    import torch
+    import warp as wp
+
+    wp.config.quiet = True
+    from warpcrowd.device import resolve_device
+    from warpcrowd.task import WarpCrowdEnv
+
+    device = resolve_device(args.device)
+    card, driver = card_info()
+    out = {"card": card, "driver": driver, "date": datetime.date.today().isoformat(),
+           "command": "python " + " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:]),
+           "versions": versions(), "device": device, "max_pedestrians": args.max_pedestrians,
+           "xpbd_iterations": args.xpbd_iterations, "results": []}
+    for n in args.num_envs:
+        for rho in args.density:
+            for mode in args.modes:
+                if device.startswith("cuda"):
+                    torch.cuda.reset_peak_memory_stats()
+                cfg = make_cfg(n, rho, device, args.max_pedestrians, args.xpbd_iterations)
+                t0 = time.perf_counter()
+                env = WarpCrowdEnv(cfg, render_depth=(mode != "sim"))
+                build_s = time.perf_counter() - t0
+                rec = {"mode": mode, "num_envs": n, "density": rho, "build_s": round(build_s, 2)}
+                if mode == "train":
+                    rec["steps_per_s"] = time_train(env, args.train_iters)
+                else:
+                    rec["steps_per_s"] = time_env(env, args.steps)
+                if args.breakdown and mode == "sim_depth":
+                    rec["stages_ms"] = stage_breakdown(env)
+                if device.startswith("cuda"):
+                    free, total = wp.get_device(device).free_memory, wp.get_device(device).total_memory
+                    rec["peak_mem_gb"] = round(max(torch.cuda.max_memory_allocated() / 1e9, (total - free) / 1e9), 3)
+                rec["health"] = env.health_counters()
+                print(json.dumps(rec), flush=True)
+                out["results"].append(rec)
+                del env
+                import gc
+                gc.collect()
+    if args.json:
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        tmp = args.json + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(out, f, indent=1)
+        os.replace(tmp, args.json)
+    return out
+
+
+if __name__ == "__main__":
+    main()
