@@ -301,9 +301,15 @@ class WarpCrowdEnv(VecEnv):
         W = cfg.task.num_waypoints
         cum = self._path_cum[self._episode_row]
         targets = s[:, None] + cfg.task.waypoint_spacing_m * torch.arange(1, W + 1, device=self.device)[None, :]
-        wi = torch.searchsorted(cum.contiguous(), targets.contiguous()).clamp(max=path.shape[1] - 1)
-        wi = torch.minimum(wi, (n - 1)[:, None])
-        wpts = path.gather(1, wi[..., None].expand(-1, -1, 2))
+        last = (n - 1)[:, None]
+        targets = torch.minimum(targets, cum.gather(1, last))
+        hi = torch.minimum(torch.searchsorted(cum.contiguous(), targets.contiguous()).clamp(min=1), last.clamp(min=1))
+        lo = hi - 1
+        c_lo, c_hi = cum.gather(1, lo), cum.gather(1, hi)
+        t = ((targets - c_lo) / (c_hi - c_lo).clamp(min=1e-6)).clamp(0.0, 1.0)[..., None]
+        p_lo = path.gather(1, lo[..., None].expand(-1, -1, 2))
+        p_hi = path.gather(1, hi[..., None].expand(-1, -1, 2))
+        wpts = p_lo + (p_hi - p_lo) * t                             # exact arc-length interpolation
         waypoints = to_robot(wpts - pose[:, None, :2]).reshape(N, 2 * W)
         # contact sensing (zero for worlds that were just reset: their step belonged to the old episode)
         keep = (~just_reset).float()[:, None]

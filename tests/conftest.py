@@ -1,0 +1,12 @@
+"""Test session set-up: quiet Warp, no backward kernels (compile time), one torch thread (2-core CI)."""
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import torch  # noqa: E402
+import warp as wp  # noqa: E402
+
+wp.config.quiet = True
+wp.config.enable_backward = False
+torch.set_num_threads(1)

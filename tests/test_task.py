@@ -1,0 +1,154 @@
+"""The task env against rsl-rl: runner iterations, fresh observations, resume, CLI errors, auto-reset."""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from warpcrowd.config import ConfigError, CrowdConfig, SceneConfig, TaskConfig, WarpCrowdConfig
+
+torch.set_num_threads(1)
+wp.config.quiet = True
+
+
+def small_cfg(num_envs=4, peds=6, density=1.0, **kw):
+    return WarpCrowdConfig(num_envs=num_envs, device="cpu", scene=SceneConfig(num_layouts=3),
+                           crowd=CrowdConfig(max_pedestrians=peds, density_ppm2=density), **kw)
+
+
+@pytest.fixture(scope="module")
+def env():
+    from warpcrowd.task import WarpCrowdEnv
+
+    return WarpCrowdEnv(small_cfg())
+
+
+def test_observation_groups_shapes_and_fresh_tensors(env):
+    obs = env.get_observations()
+    c = env.cfg
+    assert obs["depth"].shape == (4, c.camera.history, c.camera.height_px, c.camera.width_px)
+    assert obs["state"].shape == (4, 9) and obs["waypoints"].shape == (4, 2 * c.task.num_waypoints)
+    assert obs["contact"].shape == (4, 6) and obs["aux_targets"].shape == (4, 3)
+    before = {k: v.clone() for k, v in obs.items()}
+    obs2, rew, dones, extras = env.step(torch.zeros(4, 3))
+    # the previous TensorDict must not have been overwritten in place (rsl-rl keeps a reference)
+    for k in before:
+        assert torch.equal(obs[k], before[k]), k
+        assert obs2[k].data_ptr() != obs[k].data_ptr(), k
+    assert rew.shape == (4,) and dones.shape == (4,) and "time_outs" in extras
+    for v in obs2.values():
+        assert torch.isfinite(v).all()
+    # the depth history holds real frames: some valid pixels, values in [0, 1]
+    d = obs2["depth"]
+    assert (d > 0).float().mean() > 0.3 and d.max() <= 1.0
+
+
+def test_waypoints_lead_toward_goal(env):
+    obs = env.get_observations()
+    wpts = obs["waypoints"].view(4, -1, 2)
+    # consecutive waypoints are spaced ~waypoint_spacing_m along the path
+    gaps = torch.linalg.norm(wpts[:, 1:] - wpts[:, :-1], dim=-1)
+    assert torch.all(gaps <= env.cfg.task.waypoint_spacing_m + 1e-3)
+    assert torch.all(obs["state"][:, 6] > 0.0)           # goal distance
+
+
+def test_violation_ends_episode_and_autoresets():
+    """A world whose robot exceeds 130 N is done (terminated, not a time-out) and restarts at step 0."""
+    from warpcrowd.task import WarpCrowdEnv
+
+    e = WarpCrowdEnv(small_cfg(num_envs=2, peds=4, density=0.0))
+    torch_peak = wp.to_torch(e.world.peak_force_N)
+    e.episode_length_buf[:] = 5
+    # forge the reduction's output as the kernels would after a violating step (simulate is not re-run)
+    orig = e.world.simulate
+
+    def simulate_with_violation():
+        orig()
+        torch_peak[0] = 500.0
+    e.world.simulate = simulate_with_violation
+    _, _, dones, extras = e.step(torch.zeros(2, 3))
+    assert dones.tolist() == [1, 0]
+    assert extras["time_outs"].tolist() == [False, False]
+    assert e.episode_length_buf.tolist() == [0, 6]
+
+
+def test_nonfinite_actions_are_counted_not_propagated(env):
+    a = torch.zeros(4, 3)
+    a[0, 0] = float("nan")
+    a[1, 1] = float("inf")
+    before = env.health_counters()["nonfinite_actions"]
+    obs, rew, _, _ = env.step(a)
+    assert env.health_counters()["nonfinite_actions"] == before + 2
+    assert all(torch.isfinite(v).all() for v in obs.values()) and torch.isfinite(rew).all()
+    with pytest.raises(ValueError, match="shape"):
+        env.step(torch.zeros(3, 3))
+
+
+def test_runner_two_iterations_and_resume(tmp_path):
+    """The env passes through rsl-rl's OnPolicyRunner; resume continues from the saved iteration."""
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+    from train.run import main
+
+    log = tmp_path / "run"
+    common = ["--num_envs", "4", "--device", "cpu", "--max_pedestrians", "4", "--num_layouts", "3",
+              "--num_steps_per_env", "4", "--no_export"]
+    assert main(common + ["--max_iterations", "2", "--log_dir", str(log)]) == 0
+    ck = log / "model_1.pt"
+    assert ck.exists()
+    saved = torch.load(ck, weights_only=True)
+    assert saved["iter"] == 1
+    log2 = tmp_path / "resumed"
+    assert main(common + ["--max_iterations", "3", "--resume", str(ck), "--log_dir", str(log2)]) == 0
+    resumed = torch.load(log2 / "model_2.pt", weights_only=True)
+    assert resumed["iter"] == 2
+    # optimizer state continued (Adam step counts grew), not restarted
+    s0 = next(iter(saved["optimizer_state_dict"]["state"].values()))["step"]
+    s1 = next(iter(resumed["optimizer_state_dict"]["state"].values()))["step"]
+    assert float(s1) > float(s0)
+
+
+def test_cli_typo_and_bad_values_exit_2(capsys):
+    from train.run import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--num_env", "4"])
+    assert e.value.code == 2
+    assert "--num_envs" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="num_envs"):
+        main(["--num_envs", "0", "--device", "cpu"])
+    with pytest.raises(ConfigError, match="device"):
+        main(["--device", "tpu"])
+    with pytest.raises(ConfigError, match="substeps"):
+        main(["--substeps", "0", "--device", "cpu"])
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ConfigError, match="crowd.density_ppm2"):
+        CrowdConfig(density_ppm2=-1.0)
+    with pytest.raises(ConfigError, match="task.episode_length_s"):
+        TaskConfig(episode_length_s=0.0)
+    with pytest.raises(ConfigError, match="contact.pain_threshold_N"):
+        WarpCrowdConfig.from_dict({"contact": {"pain_threshold_N": 0.0}})
+    with pytest.raises(ConfigError, match="unknown"):
+        WarpCrowdConfig.from_dict({"crowd": {"densty": 1.0}})
+    with pytest.raises(ConfigError, match="camera.width_px"):
+        WarpCrowdConfig.from_dict({"camera": {"width_px": 0}})
+
+
+def test_density_changes_at_reset_without_rebuild(env):
+    n_before = env.world.model.body_count
+    env.set_density(0.0)
+    env.reset_trials(np.zeros(4, np.int32), np.zeros(4, np.int32), np.arange(4, dtype=np.int32), np.zeros(4))
+    assert env.world.world_num_peds.numpy().tolist() == [0, 0, 0, 0]
+    env.reset_trials(np.zeros(4, np.int32), np.zeros(4, np.int32), np.arange(4, dtype=np.int32), np.full(4, 1.0))
+    n = env.world.world_num_peds.numpy()
+    assert np.all(n > 0) and env.world.model.body_count == n_before
+    # parked slots are far below the floor
+    q = env.world.state_0.body_q.numpy()
+    act = env.world.ped_active.numpy().astype(bool)
+    fb = env.world.ped_first_body.numpy()
+    assert np.all(q[fb[~act], 2] < -40.0) and np.all(np.abs(q[fb[act], 2] - 0.9) < 1e-3)
