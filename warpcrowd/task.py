@@ -231,6 +231,7 @@ class WarpCrowdEnv(VecEnv):
         rew = torch.where(blowup, torch.zeros_like(rew), rew)
         self.progress_m = torch.maximum(self.progress_m, s)
         self.prev_actions = self.actions
+        self.last_violation, self.last_reached, self.last_blowup = violation, reached & ~violation, blowup
         terminated = (violation | reached) & ~blowup
         time_outs = (timeout | blowup) & ~terminated
         dones = terminated | time_outs

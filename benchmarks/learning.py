@@ -1,0 +1,93 @@
+"""Does learning work? Train briefly, then compare the policy with a uniformly random one.
+
+    python benchmarks/learning.py --device cpu --num_envs 16 --density 0.0 --iterations 30 \
+        --json benchmarks/results/learning_cpu.json
+
+Both policies are rolled out for ``--eval_steps`` control steps in the same worlds (same seed); reported
+are the mean return of finished episodes and the goal rate (episodes that reached the goal / finished).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def rollout(env, policy, steps):
+    import torch
+
+    ret = torch.zeros(env.num_envs, device=env.device)
+    returns, reached, violations = [], 0, 0
+    obs = env.get_observations()
+    for _ in range(steps):
+        with torch.inference_mode():
+            a = policy(obs)
+        obs, r, d, _ = env.step(a)
+        ret += r
+        done = d.bool()
+        if done.any():
+            returns += ret[done].tolist()
+            reached += int(env.last_reached[done].sum())
+            violations += int(env.last_violation[done].sum())
+            ret[done] = 0.0
+    n = max(len(returns), 1)
+    return {"episodes": len(returns), "mean_return": sum(returns) / n, "goal_rate": reached / n,
+            "violation_rate": violations / n}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, allow_abbrev=False)
+    p.add_argument("--device", default=None)
+    p.add_argument("--num_envs", type=int, default=16)
+    p.add_argument("--density", type=float, default=0.0)
+    p.add_argument("--max_pedestrians", type=int, default=4)
+    p.add_argument("--iterations", type=int, default=30)
+    p.add_argument("--eval_steps", type=int, default=400)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+
+    import torch
+    import warp as wp
+
+    wp.config.quiet = True
+    from warpcrowd.checkpoint import WarpCrowdRunner
+    from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
+    from warpcrowd.policy import make_runner_cfg
+    from warpcrowd.task import WarpCrowdEnv
+
+    torch.manual_seed(args.seed)
+    cfg = WarpCrowdConfig(num_envs=args.num_envs, device=args.device, seed=args.seed, scene=SceneConfig(num_layouts=8),
+                          crowd=CrowdConfig(max_pedestrians=args.max_pedestrians, density_ppm2=args.density))
+    env = WarpCrowdEnv(cfg)
+    g = torch.Generator(device=env.device).manual_seed(args.seed)
+    rand = rollout(env, lambda o: torch.rand((env.num_envs, 3), device=env.device, generator=g) * 2 - 1,
+                   args.eval_steps)
+    print("random:", rand, flush=True)
+    runner = WarpCrowdRunner(env, make_runner_cfg(cfg.train), log_dir=None, device=env.device)
+    t = time.perf_counter()
+    runner.learn(args.iterations)
+    train_s = time.perf_counter() - t
+    policy = runner.get_inference_policy(env.device)
+    trained = rollout(env, policy, args.eval_steps)
+    print("trained:", trained, f"({train_s:.0f} s of training)", flush=True)
+    import platform
+    out = {"date": datetime.date.today().isoformat(), "command": "python " + " ".join(sys.argv),
+           "device": env.device, "machine": platform.processor() or platform.machine(),
+           "iterations": args.iterations, "control_steps": args.iterations * args.num_envs * cfg.train.num_steps_per_env,
+           "train_wall_s": round(train_s, 1), "random": rand, "trained": trained}
+    if args.json:
+        with open(args.json + ".tmp", "w") as f:
+            json.dump(out, f, indent=1)
+        os.replace(args.json + ".tmp", args.json)
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,264 @@
+"""Depth camera kernels: camera poses, pinhole rays, range gating, sensor noise and the frame history.
+
+Stateless: arrays in, arrays out. Nothing here imports the project; the Python owner of the buffers is
+``warpcrowd.sensors.DepthSensor``.
+
+Conventions
+-----------
+* World: z up, metres. Robot body frame: +x forward, +y left, yaw about +z.
+* Camera frame (Newton ``SensorCamera`` / USD / OpenGL convention): looks along its local -z, +y up, +x right.
+* Views are world-major: view ``v = w * num_cams + c`` (world ``w``, camera ``c``).
+* Pixel ``(py, px)``: row 0 is the top row; the ray goes through the pixel centre ``(px + 0.5, py + 0.5)``.
+* Depth is z-depth (distance along the optical axis, like an Intel RealSense), in metres; 0 marks an
+  invalid pixel (no return, nearer than the minimum or beyond the maximum range, or dropped out).
+* Camera mount: ``mount_pos = (forward, left, height)``: the first two in the robot's yaw frame from the
+  robot centre, the third measured from the floor (not from the body origin). Only the robot's yaw turns
+  the camera: the base is planar, so roll/pitch of the body (solver jitter) must not shake the image.
+  ``mount_rot`` rotates the camera frame into the robot's yaw frame (it holds the camera's own yaw
+  offset and its pitch).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+
+# --------------------------------------------------------------------------------------------------
+# Poses
+# --------------------------------------------------------------------------------------------------
+
+
+@wp.func
+def yaw_from_quat(q: wp.quat) -> float:
+    """Heading [rad] of a rotation about +z (the yaw of its x axis projected on the floor)."""
+    # Warp quaternions are (x, y, z, w).
+    return wp.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
+
+
+@wp.func
+def camera_pose(robot_xy: wp.vec2, robot_yaw: float, mount_pos: wp.vec3, mount_rot: wp.quat) -> wp.transform:
+    """World pose of a camera rigidly mounted on a planar robot at ``robot_xy`` [m] heading ``robot_yaw`` [rad]."""
+    c = wp.cos(robot_yaw)
+    s = wp.sin(robot_yaw)
+    p = wp.vec3(robot_xy[0] + c * mount_pos[0] - s * mount_pos[1],
+                robot_xy[1] + s * mount_pos[0] + c * mount_pos[1],
+                mount_pos[2])
+    q_yaw = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), robot_yaw)
+    return wp.transform(p, wp.mul(q_yaw, mount_rot))
+
+
+@wp.kernel(enable_backward=False)
+def camera_transforms_kernel(
+    body_q: wp.array(dtype=wp.transform),
+    robot_body: wp.array(dtype=wp.int32),
+    mount_pos: wp.array(dtype=wp.vec3),
+    mount_rot: wp.array(dtype=wp.quat),
+    out_camera_tf: wp.array(dtype=wp.transformf),
+):
+    """One thread per view (world-major): camera pose from the robot body's pose."""
+    w, c = wp.tid()
+    num_cams = mount_pos.shape[0]
+    X = body_q[robot_body[w]]
+    p = wp.transform_get_translation(X)
+    yaw = yaw_from_quat(wp.transform_get_rotation(X))
+    out_camera_tf[w * num_cams + c] = camera_pose(wp.vec2(p[0], p[1]), yaw, mount_pos[c], mount_rot[c])
+
+
+@wp.kernel(enable_backward=False)
+def robot_planar_pose_kernel(
+    body_q: wp.array(dtype=wp.transform),
+    robot_body: wp.array(dtype=wp.int32),
+    out_pose: wp.array(dtype=wp.vec3),
+):
+    """(x [m], y [m], yaw [rad]) of each world's robot body."""
+    w = wp.tid()
+    X = body_q[robot_body[w]]
+    p = wp.transform_get_translation(X)
+    out_pose[w] = wp.vec3(p[0], p[1], yaw_from_quat(wp.transform_get_rotation(X)))
+
+
+@wp.kernel(enable_backward=False)
+def bvh_group_roots_kernel(bvh_id: wp.uint64, out_group_roots: wp.array(dtype=wp.int32)):
+    """Root node of each group (world) of a grouped BVH, after it was rebuilt in place."""
+    g = wp.tid()
+    out_group_roots[g] = wp.bvh_get_group_root(bvh_id, g)
+
+
+# --------------------------------------------------------------------------------------------------
+# Rays
+# --------------------------------------------------------------------------------------------------
+
+
+@wp.kernel(enable_backward=False)
+def pinhole_rays_kernel(
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    out_rays: wp.array4d(dtype=wp.vec3f),
+):
+    """Camera-space rays of an undistorted pinhole (intrinsics in pixels), layout of ``SensorCamera``:
+    ``out_rays[py, px, 0, 0]`` origin (0), ``out_rays[py, px, 0, 1]`` unit direction (-z forward)."""
+    py, px = wp.tid()
+    d = wp.vec3f((float(px) + 0.5 - cx) / fx, (cy - (float(py) + 0.5)) / fy, -1.0)
+    out_rays[py, px, 0, 0] = wp.vec3f(0.0)
+    out_rays[py, px, 0, 1] = wp.normalize(d)
+
+
+@wp.kernel(enable_backward=False)
+def world_rays_kernel(
+    camera_tf: wp.array(dtype=wp.transformf),
+    camera_rays: wp.array4d(dtype=wp.vec3f),
+    views_per_world: int,
+    out_origin: wp.array(dtype=wp.vec3),
+    out_dir: wp.array(dtype=wp.vec3),
+    out_world: wp.array(dtype=wp.int32),
+):
+    """World-space rays for ``newton.intersect_ray``, flattened as ``(view, py, px)``."""
+    v, py, px = wp.tid()
+    h = camera_rays.shape[0]
+    wd = camera_rays.shape[1]
+    i = (v * h + py) * wd + px
+    X = camera_tf[v]
+    out_origin[i] = wp.transform_point(X, camera_rays[py, px, 0, 0])
+    out_dir[i] = wp.normalize(wp.transform_vector(X, camera_rays[py, px, 0, 1]))
+    out_world[i] = v / views_per_world
+
+
+# --------------------------------------------------------------------------------------------------
+# Range gating
+# --------------------------------------------------------------------------------------------------
+
+
+@wp.kernel(enable_backward=False)
+def gate_forward_depth_kernel(
+    raw_z: wp.array3d(dtype=wp.float32),
+    min_range: float,
+    max_range: float,
+    out_z: wp.array3d(dtype=wp.float32),
+):
+    """z-depth [m] with pixels outside [min_range, max_range] (and misses, which arrive as 0) set to 0."""
+    v, py, px = wp.tid()
+    z = raw_z[v, py, px]
+    if z < min_range or z > max_range or z <= 0.0:
+        z = 0.0
+    out_z[v, py, px] = z
+
+
+@wp.kernel(enable_backward=False)
+def ray_distance_to_gated_z_kernel(
+    ray_dist: wp.array(dtype=float),
+    camera_rays: wp.array4d(dtype=wp.vec3f),
+    min_range: float,
+    max_range: float,
+    out_z: wp.array3d(dtype=wp.float32),
+):
+    """``intersect_ray`` distances (-1 = miss) to gated z-depth [m]: z = distance * cos(angle to the axis)."""
+    v, py, px = wp.tid()
+    h = camera_rays.shape[0]
+    wd = camera_rays.shape[1]
+    t = ray_dist[(v * h + py) * wd + px]
+    z = float(0.0)
+    if t > 0.0:
+        z = t * (-camera_rays[py, px, 0, 1][2])
+    if z < min_range or z > max_range:
+        z = 0.0
+    out_z[v, py, px] = z
+
+
+# --------------------------------------------------------------------------------------------------
+# Noise and history
+# --------------------------------------------------------------------------------------------------
+
+
+_HASH_M1 = wp.constant(wp.uint32(0x7FEB352D))
+_HASH_M2 = wp.constant(wp.uint32(0x846CA68B))
+_LOW31 = wp.constant(wp.uint32(0x7FFFFFFF))
+
+
+@wp.func
+def hash_u32(x: wp.uint32) -> wp.uint32:
+    """lowbias32 integer hash (C. Wellons): decorrelates (seed, world, frame) before ``wp.rand_init``."""
+    x = x ^ (x >> wp.uint32(16))
+    x = x * _HASH_M1
+    x = x ^ (x >> wp.uint32(15))
+    x = x * _HASH_M2
+    x = x ^ (x >> wp.uint32(16))
+    return x
+
+
+@wp.func
+def noise_stream_seed(seed: int, world: int, frame: int) -> int:
+    """Seed of the counter-based stream of one world's frame; pixels are the stream offsets."""
+    h = hash_u32(wp.uint32(seed))
+    h = hash_u32(h ^ wp.uint32(world))
+    h = hash_u32(h ^ wp.uint32(frame))
+    return wp.int32(h & _LOW31)
+
+
+@wp.kernel(enable_backward=False)
+def noise_and_push_history_kernel(
+    depth_z: wp.array3d(dtype=wp.float32),
+    seed: int,
+    frame_counter: wp.array(dtype=wp.int32),
+    noise_std_m_per_m2: float,
+    dropout_prob: float,
+    min_range: float,
+    max_range: float,
+    reset: wp.array(dtype=wp.int32),
+    out_noisy_z: wp.array3d(dtype=wp.float32),
+    history: wp.array4d(dtype=wp.float32),
+):
+    """Sensor model + history push, one thread per (world, camera, row, column).
+
+    Noise (structured-light/stereo model): each valid pixel drops out (0) with ``dropout_prob``; the others get
+    ``z' = z + N(0, (c z^2)^2)``, clamped to [min_range, max_range] so that noise never turns a valid pixel
+    invalid. Draws are counter based: ``wp.rand_init(hash(seed, world, frame_counter[world]),
+    pixel)``, so a world's frames are reproducible and independent of how many worlds run.
+
+    ``history`` is ``(N, K * C, H, W)``, channel ``k * C + c``, frame ``k = 0`` oldest, ``K - 1`` newest,
+    values z / max_range in [0, 1] (0 invalid). It is a shift register (each thread moves its own pixel's
+    K values), so the array is always in order and torch reads it without a gather. Worlds with
+    ``reset[w] != 0`` get the new frame in all K slots.
+    """
+    w, c, py, px = wp.tid()
+    num_cams = depth_z.shape[0] // frame_counter.shape[0]
+    height = depth_z.shape[1]
+    width = depth_z.shape[2]
+    v = w * num_cams + c
+
+    z = depth_z[v, py, px]
+    if z > 0.0:
+        # one stream per (world, frame), offset by the pixel: skipping draws of invalid pixels changes nothing else
+        rng = wp.rand_init(noise_stream_seed(seed, w, frame_counter[w]), (c * height + py) * width + px)
+        if wp.randf(rng) < dropout_prob:
+            z = 0.0
+        elif noise_std_m_per_m2 > 0.0:
+            z = wp.clamp(z + wp.randn(rng) * noise_std_m_per_m2 * z * z, min_range, max_range)
+    out_noisy_z[v, py, px] = z
+    zn = z / max_range
+
+    k_frames = history.shape[1] // num_cams
+    if reset[w] != 0:
+        for k in range(k_frames):
+            history[w, k * num_cams + c, py, px] = zn
+    else:
+        for k in range(k_frames - 1):
+            history[w, k * num_cams + c, py, px] = history[w, (k + 1) * num_cams + c, py, px]
+        history[w, (k_frames - 1) * num_cams + c, py, px] = zn
+
+
+@wp.kernel(enable_backward=False)
+def end_frame_kernel(frame_counter: wp.array(dtype=wp.int32), reset: wp.array(dtype=wp.int32)):
+    """After a push: advance each world's noise frame counter and clear its pending reset."""
+    w = wp.tid()
+    frame_counter[w] = frame_counter[w] + 1
+    reset[w] = 0
+
+
+@wp.kernel(enable_backward=False)
+def or_mask_kernel(src: wp.array(dtype=wp.int32), dst: wp.array(dtype=wp.int32)):
+    """dst[w] |= (src[w] != 0), for the first dst.shape[0] entries of src."""
+    w = wp.tid()
+    if src[w] != 0:
+        dst[w] = 1
