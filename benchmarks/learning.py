@@ -56,7 +56,7 @@ def main(argv=None):
     import torch
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     from warpcrowd.checkpoint import WarpCrowdRunner
     from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
     from warpcrowd.policy import make_runner_cfg

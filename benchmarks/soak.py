@@ -54,7 +54,7 @@ def main(argv=None):
     import warp as wp
     from tqdm import tqdm
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     from warpcrowd.config import CrowdConfig, WarpCrowdConfig
     from warpcrowd.task import WarpCrowdEnv
 

@@ -162,7 +162,7 @@ def main(argv=None):
     import torch
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     from warpcrowd.device import resolve_device
     from warpcrowd.task import WarpCrowdEnv
 

@@ -10,7 +10,7 @@ import warp as wp
 from warpcrowd.config import ConfigError, CrowdConfig, SceneConfig, TaskConfig, WarpCrowdConfig
 
 torch.set_num_threads(1)
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 
 
 def small_cfg(num_envs=4, peds=6, density=1.0, **kw):

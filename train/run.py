@@ -31,6 +31,7 @@ def parse(argv=None):
     p.add_argument("--log_dir", type=str, default=None, help="default logs/<date-time>")
     p.add_argument("--resume", type=str, default=None, help="checkpoint to continue from (iteration and optimizer)")
     p.add_argument("--num_steps_per_env", type=int, default=None)
+    p.add_argument("--save_interval", type=int, default=None, help="iterations between checkpoints (default 50)")
     p.add_argument("--mixed_precision", action="store_true", help="bf16 autocast in the learner")
     p.add_argument("--no_export", action="store_true", help="skip the TorchScript/ONNX export at the end")
     return p.parse_args(argv)
@@ -43,6 +44,8 @@ def main(argv=None):
         cfg.train.max_steps = args.max_steps
     if args.num_steps_per_env is not None:
         cfg.train.num_steps_per_env = args.num_steps_per_env
+    if args.save_interval is not None:
+        cfg.train.save_interval = args.save_interval
     cfg.train.mixed_precision = bool(args.mixed_precision)
     cfg.validate()
     if args.max_iterations is not None and args.max_iterations < 1:

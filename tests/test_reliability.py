@@ -1,0 +1,147 @@
+"""Reliability: determinism on the CPU, nothing lost when a run is killed, bad input refused clearly."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from warpcrowd.config import ConfigError, CrowdConfig, SceneConfig, WarpCrowdConfig
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+COMMON = ["--num_envs", "2", "--device", "cpu", "--max_pedestrians", "4", "--num_layouts", "3",
+          "--num_steps_per_env", "4", "--no_export"]
+
+
+def _cfg(seed=0):
+    return WarpCrowdConfig(num_envs=2, device="cpu", seed=seed, scene=SceneConfig(num_layouts=3),
+                           crowd=CrowdConfig(max_pedestrians=4, density_ppm2=1.0))
+
+
+def _episode(env, steps=6):
+    g = torch.Generator().manual_seed(1)
+    out = []
+    for _ in range(steps):
+        obs, rew, _, _ = env.step(torch.rand((2, 3), generator=g) * 2 - 1)
+        out.append(torch.cat([obs["state"].flatten(), obs["depth"].flatten()[::97], rew]))
+    return torch.stack(out)
+
+
+def test_same_seed_same_episode_on_cpu():
+    from warpcrowd.task import WarpCrowdEnv
+
+    a = _episode(WarpCrowdEnv(_cfg(0)))
+    b = _episode(WarpCrowdEnv(_cfg(0)))
+    c = _episode(WarpCrowdEnv(_cfg(1)))
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+
+
+def test_same_seed_same_training_curve(tmp_path):
+    from train.run import main
+
+    for name in ("a", "b"):
+        assert main(COMMON + ["--max_iterations", "2", "--seed", "3", "--log_dir", str(tmp_path / name)]) == 0
+    sa = torch.load(tmp_path / "a" / "model_1.pt", weights_only=True)["actor_state_dict"]
+    sb = torch.load(tmp_path / "b" / "model_1.pt", weights_only=True)["actor_state_dict"]
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        assert torch.equal(sa[k], sb[k]), k
+
+
+def test_killed_run_resumes_from_last_complete_checkpoint(tmp_path):
+    """SIGKILL a training run while it writes checkpoints every iteration; every file left on disk is a
+    complete checkpoint, and resuming from the newest continues its iteration count and optimizer."""
+    log = tmp_path / "run"
+    cmd = [sys.executable, os.path.join(ROOT, "train", "run.py")] + COMMON + [
+        "--max_iterations", "200", "--save_interval", "1", "--log_dir", str(log)]
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 600
+        while time.time() < deadline and len(list(log.glob("model_*.pt"))) < 3:
+            time.sleep(0.2)
+        assert len(list(log.glob("model_*.pt"))) >= 3, "training did not write checkpoints in time"
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    files = sorted(log.glob("model_*.pt"), key=lambda f: int(f.stem.split("_")[1]))
+    for f in files:                                       # no torn file: every one loads
+        torch.load(f, weights_only=True)
+    assert not [f for f in log.iterdir() if f.name.endswith(".pt") and not f.name.startswith("model_")]
+    newest = files[-1]
+    it = torch.load(newest, weights_only=True)["iter"]
+    from train.run import main
+
+    out = tmp_path / "resumed"
+    assert main(COMMON + ["--max_iterations", str(it + 2), "--resume", str(newest), "--log_dir", str(out)]) == 0
+    assert torch.load(out / f"model_{it + 1}.pt", weights_only=True)["iter"] == it + 1
+
+
+def test_bad_configs_are_refused_with_the_field_name():
+    with pytest.raises(ConfigError, match="num_envs"):
+        WarpCrowdConfig(num_envs=0)
+    with pytest.raises(ConfigError, match="device"):
+        WarpCrowdConfig(device="gpu7")
+    with pytest.raises(ConfigError, match="camera.height_px"):
+        WarpCrowdConfig.from_dict({"camera": {"height_px": 0}})
+    with pytest.raises(ConfigError, match="contact.pain_threshold_N"):
+        WarpCrowdConfig.from_dict({"contact": {"pain_threshold_N": -5.0}})
+    with pytest.raises(ConfigError, match="crowd.density_ppm2"):
+        WarpCrowdConfig.from_dict({"crowd": {"density_ppm2": float("nan")}})
+    with pytest.raises(ConfigError, match="robot.max_speed_mps"):
+        WarpCrowdConfig.from_dict({"robot": {"max_speed_mps": -1.0}})
+    with pytest.raises(ConfigError, match="physics_hz"):
+        WarpCrowdConfig.from_dict({"physics": {"physics_hz": 105.0}})
+
+
+def test_impossible_density_and_bad_trial_ids():
+    from warpcrowd.task import WarpCrowdEnv
+
+    env = WarpCrowdEnv(_cfg())
+    with pytest.raises(ConfigError, match="packing"):
+        env.set_density(9.0)
+    with pytest.raises(ConfigError, match="layout id"):
+        env.world.force_episodes(layout=np.array([99, 0]))
+    with pytest.raises(ConfigError, match="density"):
+        env.world.force_episodes(density=np.array([-1.0, 0.0]))
+
+
+def test_bad_stage_is_refused_and_left_alone(tmp_path):
+    from scenes_usd.usd_io import StageError
+
+    bad = tmp_path / "broken.usda"
+    bad.write_text("#usda 1.0\n(\n  upAxis = \"Z\"\n")
+    before = bad.read_bytes()
+    cfg = _cfg()
+    cfg.scene.stage_paths = [str(bad)]
+    from warpcrowd.task import WarpCrowdEnv
+
+    with pytest.raises(StageError, match="broken.usda"):
+        WarpCrowdEnv(cfg)
+    assert bad.read_bytes() == before
+
+
+def test_resume_refuses_a_checkpoint_with_code(tmp_path):
+    """A pickle with a __reduce__ payload is refused by the weights-only loader; the payload never runs."""
+    import pickle
+
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    bad = tmp_path / "evil.pt"
+    torch.save({"actor_state_dict": Payload()}, bad, pickle_protocol=pickle.DEFAULT_PROTOCOL)
+    from warpcrowd.checkpoint import CheckpointError, load_checkpoint
+
+    with pytest.raises(CheckpointError, match="evil.pt"):
+        load_checkpoint(bad)
+    assert not marker.exists()
