@@ -401,8 +401,16 @@ class CrowdWorld:
         want_graph = (self.cfg.physics.cuda_graph and wp.get_device(self.device).is_cuda
                       and self.substeps_per_control % 2 == 0)
         if want_graph and self._warm:
-            with wp.ScopedCapture(device=self.device) as cap:
+            try:
+                with wp.ScopedCapture(device=self.device) as cap:
+                    self._simulate_eager()
+            except Exception as e:  # noqa: BLE001 - a library call that cannot be captured: run eagerly
+                import warnings
+
+                warnings.warn(f"CUDA graph capture of the physics step failed ({e}); running eagerly")
+                self.cfg.physics.cuda_graph = False
                 self._simulate_eager()
+                return
             self._graph = cap.graph
             wp.capture_launch(self._graph)
             return

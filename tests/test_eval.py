@@ -1,0 +1,353 @@
+"""Evaluation protocol, baselines, failure attribution and plots (CPU; a few worlds, short episodes).
+
+What is checked:
+1. The trial grid: 40 trials per level at 360, a prefix of the grid is a smaller grid, trial k depends on
+   (seed, k) only, replicas share hallway and start across densities.
+2. ``train/eval.py --baseline ... --out`` writes every per-trial key and per-bin / per-level summaries,
+   prints Table 1, and the same command twice writes the same JSON except ``date`` (bit for bit); the
+   plots CLI draws the figures from it.
+3. All baselines run and return actions in [-1, 1]; a freshly trained 1-iteration checkpoint evaluates
+   through ``--checkpoint``; bad checkpoints raise ``CheckpointError``.
+4. ``freeze`` never moves while a standing person is on the path 0.8 m ahead.
+5. ``follow`` reaches the goal in an empty hallway within the time limit.
+6. Failure attribution on constructed inputs: a leg in the camera's blind zone -> sensing; a seen leg after
+   a commanded stop or reversal -> mechanical; else other.
+"""
+
+from __future__ import annotations
+
+import glob
+import importlib.util
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+wp.config.log_level = wp.LOG_WARNING
+
+from warpcrowd import evaluation as ev  # noqa: E402
+from warpcrowd.baselines import BASELINES, PathGeometry, make_baseline  # noqa: E402
+from warpcrowd.checkpoint import CheckpointError  # noqa: E402
+from warpcrowd.config import CameraConfig, PedestrianBodyConfig, WarpCrowdConfig  # noqa: E402
+from warpcrowd.sensors import CameraRig  # noqa: E402
+from warpcrowd.world import PedestrianGeometry  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL = ["--device", "cpu", "--num_envs", "4", "--max_pedestrians", "8", "--num_layouts", "4", "--no_progress"]
+RECORD_KEYS = ("density", "seed", "trial", "layout", "success", "reached_goal", "time_to_goal_s", "peak_force_N",
+               "contacts", "time_in_contact_s", "impulse_Ns", "path_length_m", "min_distance_m", "failure_cause",
+               "contact", "p95_force_N", "region_force_ratio", "max_simultaneous_contacts", "freezing_rate",
+               "path_length_ratio", "intrusion_time_s", "jerk_rms_mps3")
+SUMMARY_KEYS = ("success", "time_mean_s", "time_std_s", "goal_rate", "n", "contact_rate", "failure_causes",
+                "freezing_rate_mean", "p95_force_mean_N", "region_force_ratio_max", "jerk_rms_mean_mps3")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _load_script(name):
+    spec = importlib.util.spec_from_file_location(f"_wc_{name}", os.path.join(ROOT, "train", f"{name}.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _make_env(num_envs=4, max_peds=8, episode_length_s=2.0):
+    from warpcrowd.task import WarpCrowdEnv
+
+    cfg = WarpCrowdConfig(num_envs=num_envs, device="cpu")
+    cfg.crowd.max_pedestrians = max_peds
+    cfg.scene.num_layouts = 4
+    cfg.scene.layout_seed = 1            # the evaluation hallways (train/eval.py's default)
+    cfg.task.episode_length_s = episode_length_s
+    cfg.validate()
+    return WarpCrowdEnv(cfg)
+
+
+@pytest.fixture(scope="module")
+def small_env():
+    return _make_env()
+
+
+# --------------------------------------------------------------------------------------------- 1. grid
+
+
+def test_trial_grid_spreads_levels_and_is_a_pure_function_of_seed_and_index():
+    g = ev.trial_grid(360, seed=3, num_layouts=16, episodes_per_layout=32)
+    counts = {d: sum(1 for s in g if s.density_ppm2 == d) for d in ev.DENSITY_LEVELS_PPM2}
+    assert set(counts) == set(ev.DENSITY_LEVELS_PPM2) and set(counts.values()) == {40}
+    assert ev.trial_grid(9, 3, 16, 32) == g[:9]
+    assert sorted(s.density_ppm2 for s in g[:9]) == list(ev.DENSITY_LEVELS_PPM2)
+    assert {ev.density_bin(s.density_ppm2) for s in g[:3]} == set(ev.BINS)      # any 3 trials cover Table 1
+    assert ev.trial_grid(360, 4, 16, 32) != g                                    # the seed matters
+    for j in range(0, 360, 9):                                                   # paired replicas
+        assert len({(s.layout, s.episode) for s in g[j:j + 9]}) == 1
+    assert len({s.rng_key for s in g}) == 360 and all(0 <= s.rng_key < 2**31 for s in g)
+
+
+# -------------------------------------------------------------------------- 2. CLI, JSON, bit for bit
+
+
+def test_eval_cli_json_table_and_bit_for_bit(tmp_path, capsys):
+    evaluate = _load_script("eval")
+    out = str(tmp_path / "follow.json")
+    argv = ["--baseline", "follow", "--trials", "4", *SMALL, "--episode_length_s", "3", "--out", out]
+    assert evaluate.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "Table 1" in printed and "11.28 (2.32)" in printed and "16.32 (6.94)" in printed
+    with open(out) as f:
+        first = json.load(f)
+    assert evaluate.main(argv) == 0
+    with open(out) as f:
+        second = json.load(f)
+
+    trials = first["trials"]
+    assert [t["trial"] for t in trials] == [0, 1, 2, 3]
+    assert sorted(t["density"] for t in trials) == [0.0, 0.4, 1.0, 1.6]
+    for t in trials:
+        missing = [k for k in RECORD_KEYS if k not in t]
+        assert not missing, missing
+        assert t["success"] == (t["peak_force_N"] <= 130.0)
+        assert t["path_length_m"] > 0.5                      # follow drives at 0.8 m/s for 3 s
+    assert set(first["summary"]["bins"]) == set(ev.BINS)
+    for b in ev.BINS:
+        s = first["summary"]["bins"][b]
+        assert [k for k in SUMMARY_KEYS if k not in s] == [] and s["n"] >= 1
+    assert set(first["summary"]["levels"]) == {"0.0", "0.4", "1.0", "1.6"}
+    meta = first["meta"]
+    for k in ("command", "date", "device", "versions", "seed", "config", "trial_grid"):
+        assert k in meta
+    assert meta["device"] == "cpu" and meta["versions"]["warp"] and meta["versions"]["torch"]
+    assert first["example_trajectory"]["trial"] == 2 and len(first["example_trajectory"]["robot_xy"]) > 1
+
+    first["meta"].pop("date")
+    second["meta"].pop("date")
+    assert first == second                                   # bit for bit (JSON floats round-trip exactly)
+
+    from warpcrowd import plots
+
+    assert plots.main([out, out, "--out", str(tmp_path / "plots"), "--labels", "a", "b"]) == 0
+    for name in ("success_time_vs_density.png", "force_distribution.png", "trajectory_0.png"):
+        p = tmp_path / "plots" / name
+        assert p.exists() and p.stat().st_size > 5000
+
+
+# --------------------------------------------------------------------------- 3. baselines, checkpoints
+
+
+def test_all_baselines_run(small_env):
+    env = small_env
+    specs = ev.trial_grid(4, 0, len(env.layouts), env.episodes.episodes_per_layout)
+    for name in BASELINES:
+        policy = make_baseline(name, env)
+        a = policy(env.get_observations())
+        assert a.shape == (4, 3) and bool((a.abs() <= 1.0).all()) and bool(torch.isfinite(a).all())
+        out = ev.evaluate(env, policy, specs, progress=False)
+        assert [r["trial"] for r in out["trials"]] == [0, 1, 2, 3]
+        assert all(r["episode_time_s"] > 0 for r in out["trials"])
+    with pytest.raises(ValueError, match="unknown baseline"):
+        make_baseline("teleport", env)
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")   # torch.jit.script / save in torch 2.13
+def test_checkpoint_from_a_one_iteration_run_evaluates(tmp_path, small_env):
+    run = _load_script("run")
+    log_dir = str(tmp_path / "run")
+    assert run.main(["--num_envs", "4", "--device", "cpu", "--max_iterations", "1", "--max_pedestrians", "8",
+                     "--num_layouts", "4", "--num_steps_per_env", "4", "--log_dir", log_dir, "--no_export"]) == 0
+    ckpt = sorted(glob.glob(os.path.join(log_dir, "model_*.pt")))[-1]
+
+    policy = ev.load_policy(ckpt, small_env)
+    a = policy(small_env.get_observations())
+    assert a.shape == (4, 3) and not a.requires_grad
+    assert torch.equal(a, policy(small_env.get_observations()))              # deterministic
+
+    # an exported TorchScript file (as export_policy writes it, without the slow ONNX half) gives the same
+    from warpcrowd.policy import actor_io
+
+    jit = torch.jit.script(policy.actor.eval().as_jit())
+    jit_path = str(tmp_path / "policy.pt")
+    torch.jit.save(jit, jit_path, _extra_files={"warpcrowd_io.json": json.dumps(actor_io(policy.actor))})
+    assert torch.allclose(ev.load_policy(jit_path, small_env)(small_env.get_observations()), a, atol=1e-5)
+
+    evaluate = _load_script("eval")
+    out = str(tmp_path / "ckpt.json")
+    assert evaluate.main(["--checkpoint", ckpt, "--trials", "4", *SMALL, "--episode_length_s", "2", "--out", out]) == 0
+    with open(out) as f:
+        res = json.load(f)
+    assert len(res["trials"]) == 4 and res["meta"]["checkpoint_sha256"]
+    assert all(k in res["trials"][0] for k in RECORD_KEYS)
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="bad.pt"):
+        ev.load_policy(str(bad), small_env)
+    with pytest.raises(CheckpointError, match="not found"):
+        ev.load_policy(str(tmp_path / "missing.pt"), small_env)
+
+
+# ------------------------------------------------------------------------------------------ 4. freeze
+
+
+def _place_standing_person(env, world, slot, xy):
+    """Move pedestrian ``slot`` of ``world`` (active) to ``xy``, standing still, inattentive, anchored there."""
+    pc = env.cfg.pedestrian
+    fb = int(env.world.ped_first_body.numpy()[world, slot])
+    for state in (env.world.state_0, env.world.state_1):
+        q = wp.to_torch(state.body_q)
+        qd = wp.to_torch(state.body_qd)
+        q[fb:fb + 3, 3:] = torch.tensor([0.0, 0.0, 0.0, 1.0])
+        q[fb, :3] = torch.tensor([xy[0], xy[1], pc.hip_height_m])
+        q[fb + 1, :3] = torch.tensor([xy[0], xy[1] - pc.hip_offset_m, pc.hip_height_m])
+        q[fb + 2, :3] = torch.tensor([xy[0], xy[1] + pc.hip_offset_m, pc.hip_height_m])
+        qd[fb:fb + 3] = 0.0
+    wp.to_torch(env.world.ped_flags)[world, slot] = 3          # FLAG_STANDING | FLAG_INATTENTIVE
+    wp.to_torch(env.world.ped_goal)[world, slot] = torch.tensor(xy)
+
+
+def test_freeze_never_moves_while_a_person_stands_in_front(small_env):
+    env = small_env
+    N = env.num_envs
+    lay = np.array([1, 1, 2, 3], np.int32)
+    epi = np.array([0, 1, 0, 0], np.int32)
+    one = 1.0 / float(env.world.layout_free_area_host[1])      # round(rho * area) = 1 person in world 0
+    env.reset_trials(lay, epi, np.arange(N, dtype=np.int32) + 7, np.array([one, 0.0, 0.0, 0.0], np.float32))
+    assert int(env.world.world_num_peds.numpy()[0]) == 1
+    geom = PathGeometry(env)
+    rows = geom.rows()
+    pose, _ = env.robot_pose()
+    s0, _ = geom.project(pose[:, :2], rows)
+    ahead = geom.point_at(rows, (s0 + 0.8)[:, None])[0, 0]     # on the path, 0.8 m ahead (centre to centre)
+    _place_standing_person(env, 0, 0, (float(ahead[0]), float(ahead[1])))
+    policy = make_baseline("freeze", env)
+    start = pose[0, :2].clone()
+    max_speed = 0.0
+    with torch.no_grad():
+        for _ in range(15):
+            actions = policy(env.get_observations())
+            assert float(actions[0, 0]) == -1.0                # commanded speed 0
+            _, _, dones, _ = env.step(actions)
+            assert not bool(dones[0])
+            pose, vel = env.robot_pose()
+            max_speed = max(max_speed, float(torch.linalg.norm(vel[0, :2])))
+    assert max_speed < 0.02, max_speed
+    assert float(torch.linalg.norm(pose[0, :2] - start)) < 0.02
+    # the empty worlds beside it do drive
+    assert float(torch.linalg.norm(vel[1, :2])) > 0.5
+
+
+# ------------------------------------------------------------------------------------------ 5. follow
+
+
+def test_follow_reaches_the_goal_in_an_empty_hallway():
+    env = _make_env(num_envs=2, max_peds=1, episode_length_s=15.0)
+    specs = [ev.TrialSpec(0, 0.0, 0, 0, 11), ev.TrialSpec(1, 0.0, 1, 3, 12)]
+    recs = ev.evaluate(env, make_baseline("follow", env), specs, progress=False)["trials"]
+    for r in recs:
+        assert r["reached_goal"] and r["success"] and not r["timeout"], r
+        assert r["time_to_goal_s"] < 15.0
+        assert 0.95 < r["path_length_ratio"] < 1.1, r["path_length_ratio"]
+        assert r["contacts"] == 0 and r["min_distance_m"] is None
+        # cruise 0.8 m/s: the time is about the reference length / 0.8 plus the start-up
+        assert r["time_to_goal_s"] == pytest.approx(r["astar_reference_m"] / 0.8 + 0.3, abs=1.0)
+
+
+# ------------------------------------------------------------------------------ 6. failure attribution
+
+
+@pytest.fixture(scope="module")
+def rig_geom():
+    return CameraRig(CameraConfig()), PedestrianGeometry.from_config(PedestrianBodyConfig())
+
+
+def _person(x, y, hip=0.9, hip_offset=0.1):
+    """(3, 7) upright body transforms of a person whose torso stands at (x, y)."""
+    q = np.zeros((3, 7))
+    q[:, 6] = 1.0
+    q[0, :3] = (x, y, hip)
+    q[1, :3] = (x, y - hip_offset, hip)
+    q[2, :3] = (x, y + hip_offset, hip)
+    return q
+
+
+def test_visibility_of_body_parts(rig_geom):
+    rig, geom = rig_geom
+    near = _person(0.45, 0.0)                  # shins 0.08 m from the rim: below the lowest ray
+    far = _person(1.0, 0.0)                    # 0.6 m ahead of the rim: in view
+    for part in (1, 2):
+        assert not ev.points_in_camera_view(ev.part_sample_points(near[part], part, geom, 0.5), (0, 0, 0), rig).any()
+        assert ev.points_in_camera_view(ev.part_sample_points(far[part], part, geom, 0.5), (0, 0, 0), rig).any()
+    # behind the robot nobody is seen; a rear camera sees them
+    behind = _person(-1.0, 0.0)
+    assert not ev.points_in_camera_view(ev.part_sample_points(behind[1], 1, geom, 0.5), (0, 0, 0), rig).any()
+    rear = CameraRig(CameraConfig(extra_cameras=["rear"]))
+    assert ev.points_in_camera_view(ev.part_sample_points(behind[1], 1, geom, 0.5), (0, 0, 0), rear).any()
+    # the pose matters: turning the robot by 180 deg brings the person into view
+    assert ev.points_in_camera_view(ev.part_sample_points(behind[1], 1, geom, 0.5), (0, 0, math.pi), rig).any()
+    pts = ev.part_sample_points(near[1], 1, geom, 0.5)
+    assert pts[:, 2].min() >= 0.0 - 1e-9 and pts[:, 2].max() <= 0.5 + 1e-9   # only the robot's height slab
+
+
+def test_hit_part_picks_the_leg_nearest_the_robot(rig_geom):
+    _, geom = rig_geom
+    q = _person(0.4, 0.3)                      # left leg (part 2, y + 0.1) is farther from the robot axis
+    assert ev.hit_part(0, q, (0.0, 0.0), geom, 0.5) == 1
+    assert ev.hit_part(1, _person(0.4, -0.3), (0.0, 0.0), geom, 0.5) == 2
+    assert ev.hit_part(3, q, (0.0, 0.0), geom, 0.5) == 0   # abdomen: the torso
+
+
+def test_failure_attribution_on_constructed_inputs(rig_geom):
+    rig, geom = rig_geom
+    cruise = np.tile([[0.8, 0.0]], (10, 1))
+    stop = cruise.copy()
+    stop[6:] = 0.0                              # v_d = 0 for the last 0.4 s
+    reverse = cruise.copy()
+    reverse[8:] = [-0.5, 0.1]                   # 169 deg from the velocity
+    vel = np.tile([[0.8, 0.0]], (10, 1))
+    common = dict(robot_pose_before=(0.0, 0.0, 0.0), robot_xy_at=(0.0, 0.0), rig=rig, geom=geom,
+                  robot_height_m=0.5, max_speed_mps=1.2)
+
+    def cause(person, cmd, region=0):
+        return ev.attribute_failure(region=region, ped_q_before=person, ped_q_at=person, cmd_window=cmd,
+                                    vel_window=vel, **common)
+
+    blind, seen = _person(0.45, 0.0), _person(1.0, 0.0)
+    r = cause(blind, cruise)
+    assert r["cause"] == "sensing" and r["part"] == "leg" and not r["part_seen"]
+    assert cause(blind, stop)["cause"] == "sensing"           # sensing is checked first
+    assert cause(seen, stop)["cause"] == "mechanical"
+    assert cause(seen, reverse)["cause"] == "mechanical"
+    assert cause(seen, cruise)["cause"] == "other"
+    # slowing to 20 % of the top speed is neither a stop nor a reversal; a reversal needs a motion
+    assert not ev.commanded_stop_or_reversal(np.tile([[0.24, 0.0]], (10, 1)), vel, 1.2)
+    assert not ev.commanded_stop_or_reversal(np.tile([[-0.5, 0.0]], (10, 1)), np.zeros((10, 2)), 1.2)
+    assert ev.classify_failure(False, False) == "sensing" and ev.classify_failure(True, False) == "other"
+
+
+def test_summary_bins_and_std():
+    def rec(d, ok, t):
+        return {"density": d, "bin": ev.density_bin(d), "success": ok, "reached_goal": t is not None,
+                "time_to_goal_s": t, "violation": not ok, "timeout": t is None and ok, "physics_blowup": False,
+                "failure_cause": None if ok else "other", "contact": not ok, "contacts": 0 if ok else 1,
+                "time_in_contact_s": 0.0, "peak_force_N": 10.0 if ok else 200.0, "p95_force_N": None if ok else 150.0,
+                "impulse_Ns": 0.0, "max_simultaneous_contacts": 0, "freezing_rate": 0.0, "path_length_ratio": 1.0,
+                "min_distance_m": 0.5, "intrusion_time_s": 0.0, "jerk_rms_mps3": 1.0, "num_pedestrians": 3,
+                "density_effective_ppm2": d, "region_force_ratio": {n: 0.0 for n in ev.REGION_NAMES}}
+
+    s = ev.summarize_all([rec(0.2, True, 10.0), rec(0.4, True, 12.0), rec(1.0, False, None), rec(1.6, True, None)])
+    lo = s["bins"]["<1.0"]
+    assert lo["n"] == 2 and lo["success"] == 1.0 and lo["time_mean_s"] == 11.0
+    assert lo["time_std_s"] == pytest.approx(math.sqrt(2.0))              # sample std (ddof = 1)
+    assert s["bins"]["=1.0"]["success"] == 0.0 and s["bins"]["=1.0"]["failure_causes"]["other"] == 1
+    assert s["bins"][">1.0"]["goal_rate"] == 0.0 and s["bins"][">1.0"]["time_mean_s"] is None
+    assert set(s["levels"]) == {"0.2", "0.4", "1.0", "1.6"}
+    assert "96 %" in ev.format_table(s)

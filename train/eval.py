@@ -1,0 +1,215 @@
+"""Evaluate a policy or a baseline with the paper's protocol and print its Table 1.
+
+    python train/eval.py --checkpoint logs/run/model_200.pt            # 360 trials, densities 0.0 .. 1.6
+    python train/eval.py --baseline freeze --out results/freeze.json --plots results/freeze_plots
+    python train/eval.py --baseline follow --trials 9 --num_envs 9 --device cpu --max_pedestrians 16
+
+Protocol (warpcrowd/evaluation.py, docs/metrics.md): ``--trials`` (default 360) trials on nine density levels
+0.0, 0.2, ..., 1.6 persons/m^2 (40 each at 360; any N spreads over the levels), trial k pinned to a hallway,
+start/goal and crowd draw from (seed, k); run in waves of ``--num_envs`` worlds; success = 130 N never
+exceeded; time to completion over the trials that reached the goal. Evaluation hallways are generated with
+``--layout_seed`` (default 1: not the training set, which uses 0), or given with ``--scene``.
+
+Success looks like: a progress bar over trials, then Table 1 (bins <1.0, =1.0, >1.0: success, time to
+completion mean (sigma), goal rate, failure causes sensing/mechanical/other) with the paper's numbers
+beside; ``--out`` writes per-trial records, per-bin and per-level summaries and the run's metadata as JSON;
+``--plots`` writes PNG figures. The same command on ``--device cpu`` writes the same JSON except ``date``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import hashlib
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from warpcrowd.cli import StrictParser, add_common_args, config_from_args, run_main  # noqa: E402
+from warpcrowd.config import ConfigError, WarpCrowdConfig  # noqa: E402
+
+EVAL_LAYOUT_SEED = 1          # held-out hallways (training generates its set with layout seed 0)
+CPU_DEFAULT_NUM_ENVS = 16
+
+
+def parse(argv=None):
+    p = StrictParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_common_args(p, num_envs_default=None)
+    p.set_defaults(layout_seed=EVAL_LAYOUT_SEED)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", type=str, help="warpcrowd checkpoint (model_<it>.pt) or exported policy.pt")
+    src.add_argument("--baseline", type=str, choices=("freeze", "follow", "social_force"),
+                     help="reference controller instead of a policy (warpcrowd/baselines.py)")
+    p.add_argument("--trials", type=int, default=360, help="number of trials (paper: 360), spread over 9 levels")
+    p.add_argument("--out", type=str, default=None, help="write results JSON here")
+    p.add_argument("--plots", type=str, default=None, help="write PNG plots into this folder")
+    p.add_argument("--episode_length_s", type=float, default=None, help="time limit per trial [s] (default 30)")
+    p.add_argument("--set", type=str, action="append", default=[], metavar="KEY=VALUE",
+                   help="config override, e.g. --set task.goal_distance_m=4 (repeatable; values as JSON)")
+    p.add_argument("--example_trial", type=int, default=None,
+                   help="trial whose trajectories go into the JSON and the trajectory plot "
+                        "(default: the first trial at 1.0 p/m^2)")
+    p.add_argument("--no_progress", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def apply_overrides(cfg: WarpCrowdConfig, items: list[str]) -> None:
+    """``section.field=value`` (value parsed as JSON, else a string) onto the config tree, then validated."""
+    import dataclasses
+
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. task.episode_length_s=10")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        obj = cfg
+        for name in parts[:-1]:
+            if not dataclasses.is_dataclass(obj) or not hasattr(obj, name):
+                raise ConfigError(f"--set {item!r}: unknown config section {name!r}")
+            obj = getattr(obj, name)
+        leaf = parts[-1]
+        names = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else set()
+        if leaf not in names:
+            raise ConfigError(f"--set {item!r}: unknown key {leaf!r}; allowed {sorted(names)}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        old = getattr(obj, leaf)
+        if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        setattr(obj, leaf, value)
+    cfg.validate()
+
+
+def _checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
+    """The warpcrowd config stored in a checkpoint (None for an exported policy or an old checkpoint)."""
+    from warpcrowd.checkpoint import load_checkpoint
+    from warpcrowd.evaluation import _is_torchscript
+
+    if _is_torchscript(path):
+        return None
+    state = load_checkpoint(path, map_location="cpu", required_keys=("actor_state_dict",))
+    infos = state.get("infos") if isinstance(state.get("infos"), dict) else {}
+    d = infos.get("warpcrowd_cfg")
+    if not isinstance(d, dict):
+        return None
+    try:
+        cfg = WarpCrowdConfig.from_dict(d)
+    except (ConfigError, TypeError) as e:
+        print(f"[warpcrowd] warning: the checkpoint's config is not usable ({e}); using defaults", file=sys.stderr)
+        return None
+    cfg.scene.stage_paths = []          # the evaluation's hallways come from the flags
+    cfg.scene.stage_dir = None
+    return cfg
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _git_commit() -> str | None:
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def main(argv=None):
+    args = parse(argv)
+    if args.trials < 1:
+        raise ConfigError(f"--trials={args.trials} is out of range; allowed >= 1")
+    if args.checkpoint is not None and not os.path.isfile(args.checkpoint):
+        raise ConfigError(f"--checkpoint {args.checkpoint!r}: no such file")
+    base = _checkpoint_cfg(args.checkpoint) if args.checkpoint else None
+    if args.num_envs is None:
+        from warpcrowd.device import resolve_device
+
+        dev = resolve_device(args.device)
+        args.num_envs = min(args.trials, 360 if dev.startswith("cuda") else CPU_DEFAULT_NUM_ENVS)
+    cfg = config_from_args(args, base)
+    if args.episode_length_s is not None:
+        cfg.task.episode_length_s = args.episode_length_s
+    apply_overrides(cfg, args.set)
+
+    import numpy as np
+    import torch
+
+    from warpcrowd import evaluation as ev
+    from warpcrowd.baselines import make_baseline
+    from warpcrowd.task import WarpCrowdEnv
+
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    t0 = time.perf_counter()
+    env = WarpCrowdEnv(cfg)
+    cfg.task.density_levels_ppm2 = list(ev.DENSITY_LEVELS_PPM2)
+    specs = ev.trial_grid(args.trials, cfg.seed, len(env.layouts), env.episodes.episodes_per_layout)
+    if args.checkpoint:
+        policy = ev.load_policy(args.checkpoint, env)
+        method = f"checkpoint:{os.path.basename(args.checkpoint)}"
+    else:
+        policy = make_baseline(args.baseline, env)
+        method = f"baseline:{args.baseline}"
+    example = args.example_trial
+    if example is None:
+        example = next((s.trial for s in specs if abs(s.density_ppm2 - 1.0) < 1e-9), specs[0].trial)
+    print(f"[warpcrowd] {method}: {len(specs)} trials on {env.device} in waves of {cfg.num_envs} worlds, "
+          f"{len(env.layouts)} hallways, up to {cfg.crowd.max_pedestrians} people per world; "
+          f"set-up {time.perf_counter() - t0:.1f} s", flush=True)
+    t1 = time.perf_counter()
+    out = ev.evaluate(env, policy, specs, progress=not args.no_progress, desc=method, example_trial=example)
+    wall = time.perf_counter() - t1
+    summary = ev.summarize_all(out["trials"])
+    print(ev.format_table(summary, title=f"Table 1 ({method}, {len(specs)} trials; paper: 360 trials)"))
+    n_clamped = sum(1 for r in out["trials"]
+                    if r["num_pedestrians"] < round(r["density"] * float(env.world.layout_free_area_host[r["layout"]])))
+    if n_clamped:
+        print(f"[warpcrowd] note: {n_clamped} trials got fewer people than their density asks for "
+              f"(--max_pedestrians {cfg.crowd.max_pedestrians}); see density_effective_ppm2 in the JSON")
+    print(f"[warpcrowd] {len(specs)} trials in {wall:.1f} s ({wall / len(specs):.2f} s per trial); "
+          f"health {out['health']}")
+    results = {
+        "meta": {
+            "command": "python train/eval.py " + shlex.join(sys.argv[1:] if argv is None else list(argv)),
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "device": str(env.device), "versions": ev.versions(), "git_commit": _git_commit(),
+            "method": method, "checkpoint": args.checkpoint,
+            "checkpoint_sha256": _sha256(args.checkpoint) if args.checkpoint else None,
+            "seed": cfg.seed, "num_trials": len(specs), "num_envs": cfg.num_envs,
+            "density_levels_ppm2": list(ev.DENSITY_LEVELS_PPM2),
+            "level_order": list(ev.LEVEL_ORDER),
+            "trial_grid": "trial k: density level LEVEL_ORDER[k % 9]; j = k // 9; layout = j % L; episode = "
+                          "default_rng([seed, j]).integers(E); rng_key = default_rng([seed, k, 1]).integers(2**31 - 1)",
+            "layouts": [lay.name for lay in env.layouts], "episodes_per_layout": env.episodes.episodes_per_layout,
+            "health": out["health"], "config": cfg.to_dict(),
+        },
+        "paper_table1": ev.PAPER_TABLE1,
+        "summary": summary,
+        "trials": out["trials"],
+        "example_trajectory": out["example_trajectory"],
+    }
+    if args.out:
+        ev.write_json_atomic(results, args.out)
+        print(f"[warpcrowd] wrote {args.out}")
+    if args.plots:
+        from warpcrowd.plots import write_plots
+
+        paths = write_plots([ev.to_jsonable(results)], args.plots, labels=[method])
+        print(f"[warpcrowd] plots: {', '.join(paths)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_main(main))

@@ -1,0 +1,254 @@
+"""Reference controllers for the evaluation protocol: ``follow``, ``freeze`` and ``social_force``.
+
+Each is built by :func:`make_baseline` from a live :class:`~warpcrowd.task.WarpCrowdEnv` and is a callable
+``policy(obs: TensorDict) -> actions (N, 3)`` in [-1, 1], computed in torch on the env's device from the
+env's state (``env.robot_pose()``, ``env.pedestrian_state()``, the cached A* paths of ``env.episodes``
+and the box slots of ``env.world``); ``obs`` itself is not read. No host synchronisation, no loop over
+worlds or people.
+
+Actions follow ``kernels/control.py``: for a desired world-frame velocity of speed ``v`` [m/s] and heading
+``theta_d`` [rad], with robot yaw ``psi`` and top speed ``v_max``::
+
+    a0 = 2 v / v_max - 1            (speed: -1 = stop, +1 = v_max)
+    a1 = wrap(theta_d - psi) / pi   (motion heading relative to the body / camera heading)
+    a2 = clip(wrap(theta_d - psi) / (pi / 4), -1, 1)   (turn the camera toward the motion)
+
+Controllers (all steer toward a pure-pursuit target ``LOOKAHEAD_M`` ahead of the robot's projection on the
+episode's A* path, which was planned on the empty map):
+
+* ``follow``: the pure path follower; drives at ``CRUISE_SPEED_MPS`` and ignores people.
+* ``freeze``: ``follow``, but commands a stop (v = 0) whenever any person's footprint (a disc of
+  ``PED_FOOTPRINT_RADIUS_M``) is within ``FREEZE_DISTANCE_M`` of the robot's rim (surface to surface) and
+  its centre lies within +-``FREEZE_CONE_DEG`` of the direction of travel (toward the pursuit target).
+* ``social_force``: the robot moves like one more pedestrian of the crowd's social force model
+  (``kernels/crowd.py``, parameters from ``CrowdConfig``): goal attraction ``(v0 e - v) / tau`` toward the
+  pursuit target with ``v0 = CRUISE_SPEED_MPS``, exponential repulsion ``A exp((r_ij - d_ij) / B)`` plus the
+  body force ``k max(r_ij - d_ij, 0)`` from every person within 3 m (with the same anisotropy ``lambda``),
+  and ``A_w exp((R - d_w) / B_w) + k max(R - d_w, 0)`` from every box within 2 m; forces in newtons for a
+  body of the pedestrians' mass, capped at ``max_drive_force_N`` like theirs. ``r_ij`` = robot radius +
+  person footprint radius. The commanded velocity is ``v + a / k_p`` (``k_p`` = the robot's velocity gain),
+  so that the velocity PD reproduces the social-force acceleration ``a`` (up to the drive's saturation);
+  its magnitude is capped at the robot's top speed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+import warp as wp
+from tensordict import TensorDict
+
+from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
+
+BASELINES: tuple[str, ...] = ("follow", "freeze", "social_force")
+CRUISE_SPEED_MPS = 0.8        # below the robot's 1.2 m/s top speed and a pedestrian's 1.34 m/s
+LOOKAHEAD_M = 0.6             # pure-pursuit distance along the path [m]
+FREEZE_DISTANCE_M = 1.0       # stop when a person is this close (rim to footprint) ...
+FREEZE_CONE_DEG = 45.0        # ... within this half-angle of the direction of travel
+SF_PEOPLE_RANGE_M = 3.0       # same cut-offs as kernels/crowd.py
+SF_WALL_RANGE_M = 2.0
+
+
+def wrap_angle(a: torch.Tensor) -> torch.Tensor:
+    """Wrap to [-pi, pi) (same formula as ``kernels.geometry.wrap_angle``)."""
+    return a - 2.0 * math.pi * torch.floor((a + math.pi) / (2.0 * math.pi))
+
+
+class PathGeometry:
+    """The episodes' A* paths as device tensors, with projection and arc-length lookup (torch, batched).
+
+    ``rows()`` gives each world's current row ``layout * E + episode`` of the episode table (read live from
+    ``env.world``), so the geometry follows auto-resets.
+    """
+
+    def __init__(self, env):
+        ep = env.episodes
+        L, E, Pm, _ = ep.path_xy.shape
+        dev = env.device
+        self.num_episodes = E
+        self.paths = torch.as_tensor(ep.path_xy.reshape(L * E, Pm, 2), dtype=torch.float32, device=dev)
+        self.path_len = torch.as_tensor(ep.path_len.reshape(-1), dtype=torch.long, device=dev)
+        seg = torch.linalg.norm(self.paths[:, 1:] - self.paths[:, :-1], dim=-1)
+        self.cum = torch.cat([torch.zeros(L * E, 1, device=dev), torch.cumsum(seg, dim=1)], dim=1).contiguous()
+        self._layout = wp.to_torch(env.world.world_layout)
+        self._episode = wp.to_torch(env.world.world_episode)
+
+    def rows(self) -> torch.Tensor:
+        return self._layout.long() * self.num_episodes + self._episode.long()
+
+    def total_length(self, rows: torch.Tensor) -> torch.Tensor:
+        return self.cum[rows, -1]
+
+    def goal(self, rows: torch.Tensor) -> torch.Tensor:
+        return self.paths[rows, -1]
+
+    def project(self, xy: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Arc length [m] of the nearest point of each world's path to ``xy`` (N, 2), and the distance [m]."""
+        p = self.paths[rows]
+        a, b = p[:, :-1], p[:, 1:]
+        d = b - a
+        L2 = (d * d).sum(-1)
+        t = (((xy[:, None, :] - a) * d).sum(-1) / L2.clamp(min=1e-12)).clamp(0.0, 1.0)
+        t = torch.where(L2 > 1e-12, t, torch.zeros_like(t))
+        q = a + d * t[..., None]
+        dist = torch.linalg.norm(q - xy[:, None, :], dim=-1)
+        dmin, i = dist.min(dim=1)
+        cum = self.cum[rows]
+        s = cum.gather(1, i[:, None])[:, 0] + t.gather(1, i[:, None])[:, 0] * torch.sqrt(L2.gather(1, i[:, None])[:, 0])
+        return s, dmin
+
+    def point_at(self, rows: torch.Tensor, arcs: torch.Tensor) -> torch.Tensor:
+        """Points (N, K, 2) at arc lengths ``arcs`` (N, K) [m] along each world's path (clamped to its ends)."""
+        cum = self.cum[rows]
+        p = self.paths[rows]
+        arcs = torch.minimum(arcs.clamp(min=0.0), cum[:, -1:])
+        Pm = cum.shape[1]
+        i = (torch.searchsorted(cum, arcs.contiguous(), right=True) - 1).clamp(0, Pm - 2)
+        c0, c1 = cum.gather(1, i), cum.gather(1, i + 1)
+        t = ((arcs - c0) / (c1 - c0).clamp(min=1e-9)).clamp(0.0, 1.0)
+        a = p.gather(1, i[..., None].expand(-1, -1, 2))
+        b = p.gather(1, (i + 1)[..., None].expand(-1, -1, 2))
+        return a + (b - a) * t[..., None]
+
+
+def velocity_to_actions(speed: torch.Tensor, heading: torch.Tensor, yaw: torch.Tensor, v_max: float) -> torch.Tensor:
+    """Actions (N, 3) for desired speed [m/s] and world heading [rad] (see the module docstring)."""
+    rel = wrap_angle(heading - yaw)
+    a0 = (2.0 * speed / v_max - 1.0).clamp(-1.0, 1.0)
+    a1 = (rel / math.pi).clamp(-1.0, 1.0)
+    a2 = (rel / (0.25 * math.pi)).clamp(-1.0, 1.0)
+    return torch.stack([a0, a1, a2], dim=1)
+
+
+class _PathFollower:
+    """Shared pieces: the pursuit target and heading of every world."""
+
+    def __init__(self, env, cruise_speed_mps: float = CRUISE_SPEED_MPS, lookahead_m: float = LOOKAHEAD_M):
+        self.env = env
+        self.geom = PathGeometry(env)
+        self.v_max = float(env.cfg.robot.max_speed_mps)
+        self.cruise = min(float(cruise_speed_mps), self.v_max)
+        self.lookahead = float(lookahead_m)
+        self.robot_radius = float(env.cfg.robot.radius_m)
+
+    def target(self):
+        pose, vel = self.env.robot_pose()
+        rows = self.geom.rows()
+        s, _ = self.geom.project(pose[:, :2], rows)
+        tgt = self.geom.point_at(rows, (s + self.lookahead)[:, None])[:, 0]
+        d = tgt - pose[:, :2]
+        heading = torch.atan2(d[:, 1], d[:, 0])
+        return pose, vel, heading, d
+
+
+class FollowBaseline(_PathFollower):
+    """Pure A* path follower at cruise speed, blind to people."""
+
+    def __call__(self, obs: TensorDict | None = None) -> torch.Tensor:
+        pose, _, heading, _ = self.target()
+        speed = torch.full_like(heading, self.cruise)
+        return velocity_to_actions(speed, heading, pose[:, 2], self.v_max)
+
+
+class FreezeBaseline(_PathFollower):
+    """Path follower that stops while anyone is within ``FREEZE_DISTANCE_M`` in the +-45 deg travel cone."""
+
+    def __init__(self, env, safety_distance_m: float = FREEZE_DISTANCE_M, cone_deg: float = FREEZE_CONE_DEG, **kw):
+        super().__init__(env, **kw)
+        self.safety = float(safety_distance_m)
+        self.cos_cone = math.cos(math.radians(cone_deg))
+
+    def blocked(self, pose: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
+        """(N,) bool: a person in the cone closer than the safety distance (rim to footprint)."""
+        pxy, _, active = self.env.pedestrian_state()
+        rel = pxy - pose[:, None, :2]
+        dist = torch.linalg.norm(rel, dim=-1)
+        surface = dist - self.robot_radius - PED_FOOTPRINT_RADIUS_M
+        u = torch.stack([torch.cos(heading), torch.sin(heading)], -1)[:, None, :]
+        cos_b = (rel * u).sum(-1) / dist.clamp(min=1e-6)
+        return (active & (surface < self.safety) & (cos_b >= self.cos_cone)).any(dim=1)
+
+    def __call__(self, obs: TensorDict | None = None) -> torch.Tensor:
+        pose, _, heading, _ = self.target()
+        stop = self.blocked(pose, heading)
+        speed = torch.where(stop, torch.zeros_like(heading), torch.full_like(heading, self.cruise))
+        return velocity_to_actions(speed, heading, pose[:, 2], self.v_max)
+
+
+class SocialForceBaseline(_PathFollower):
+    """The robot as one more pedestrian of the social force model (see the module docstring)."""
+
+    def __init__(self, env, **kw):
+        super().__init__(env, **kw)
+        c = env.cfg.crowd
+        self.tau = float(c.relaxation_time_s)
+        self.A, self.B = float(c.repulsion_strength_N), float(c.repulsion_range_m)
+        self.A_w, self.B_w = float(c.wall_repulsion_strength_N), float(c.wall_repulsion_range_m)
+        self.k_body = float(c.body_force_N_per_m)
+        self.lam = float(c.anisotropy)
+        self.max_force = float(c.max_drive_force_N)
+        self.mass = float(env.cfg.pedestrian.mass_kg)
+        self.kp = float(env.cfg.robot.velocity_kp_per_s)
+        self.box_pose = wp.to_torch(env.world.box_pose)      # (N, B, 3) cx, cy, yaw
+        self.box_half = wp.to_torch(env.world.box_half)      # (N, B, 3) hx, hy, hz (hx <= 0: empty slot)
+
+    def force(self, pose, vel, e):
+        """Social force [N] (N, 2) on a pedestrian-like body at the robot's place heading along ``e``."""
+        xy, v = pose[:, :2], vel[:, :2]
+        f = (e * self.cruise - v) * (self.mass / self.tau)
+        # people
+        pxy, _, active = self.env.pedestrian_state()
+        dvec = xy[:, None, :] - pxy
+        d = torch.linalg.norm(dvec, dim=-1)
+        use = active & (d < SF_PEOPLE_RANGE_M) & (d > 1e-6)
+        n = dvec / d.clamp(min=1e-6)[..., None]
+        overlap = self.robot_radius + PED_FOOTPRINT_RADIUS_M - d
+        mag = self.A * torch.exp(overlap / self.B) + self.k_body * overlap.clamp(min=0.0)
+        w = self.lam + (1.0 - self.lam) * 0.5 * (1.0 - (e[:, None, :] * n).sum(-1))
+        f = f + torch.where(use[..., None], n * (mag * w)[..., None], torch.zeros_like(n)).sum(1)
+        # static boxes: signed distance to the oriented rectangle, normal from its closest point
+        bp, bh = self.box_pose, self.box_half
+        cs, sn = torch.cos(bp[..., 2]), torch.sin(bp[..., 2])
+        dx, dy = xy[:, None, 0] - bp[..., 0], xy[:, None, 1] - bp[..., 1]
+        lx, ly = cs * dx + sn * dy, -sn * dx + cs * dy
+        hx, hy = bh[..., 0], bh[..., 1]
+        qx, qy = torch.maximum(torch.minimum(lx, hx), -hx), torch.maximum(torch.minimum(ly, hy), -hy)
+        ex, ey = lx - qx, ly - qy
+        outside = torch.sqrt(ex * ex + ey * ey)
+        ax, ay = lx.abs() - hx, ly.abs() - hy
+        inside = torch.minimum(torch.maximum(ax, ay), torch.zeros_like(ax))
+        sd = torch.where(outside > 0, outside, inside)
+        # normal: away from the closest point outside; inside, along the axis of least penetration
+        nlx = torch.where(outside > 1e-6, ex / outside.clamp(min=1e-6),
+                          torch.where(ax > ay, torch.sign(lx), torch.zeros_like(lx)))
+        nly = torch.where(outside > 1e-6, ey / outside.clamp(min=1e-6),
+                          torch.where(ax > ay, torch.zeros_like(ly), torch.sign(ly)))
+        nwx, nwy = cs * nlx - sn * nly, sn * nlx + cs * nly
+        ov = self.robot_radius - sd
+        magw = self.A_w * torch.exp(ov / self.B_w) + self.k_body * ov.clamp(min=0.0)
+        usew = (hx > 0) & (sd < SF_WALL_RANGE_M)
+        magw = torch.where(usew, magw, torch.zeros_like(magw))
+        f = f + torch.stack([(nwx * magw).sum(1), (nwy * magw).sum(1)], -1)
+        fm = torch.linalg.norm(f, dim=-1, keepdim=True)
+        return f * torch.where(fm > self.max_force, self.max_force / fm.clamp(min=1e-9), torch.ones_like(fm))
+
+    def __call__(self, obs: TensorDict | None = None) -> torch.Tensor:
+        pose, vel, heading, d = self.target()
+        e = d / torch.linalg.norm(d, dim=-1, keepdim=True).clamp(min=1e-6)
+        acc = self.force(pose, vel, e) / self.mass
+        vd = vel[:, :2] + acc / self.kp
+        speed = torch.linalg.norm(vd, dim=-1)
+        vd = vd * torch.where(speed > self.v_max, self.v_max / speed.clamp(min=1e-9), torch.ones_like(speed))[:, None]
+        speed = speed.clamp(max=self.v_max)
+        theta = torch.where(speed > 1e-4, torch.atan2(vd[:, 1], vd[:, 0]), heading)
+        return velocity_to_actions(speed, theta, pose[:, 2], self.v_max)
+
+
+def make_baseline(name: str, env) -> Callable[[TensorDict], torch.Tensor]:
+    """The baseline controller ``name`` (one of :data:`BASELINES`) for ``env``; ``policy(obs) -> (N, 3)``."""
+    table = {"follow": FollowBaseline, "freeze": FreezeBaseline, "social_force": SocialForceBaseline}
+    if name not in table:
+        raise ValueError(f"unknown baseline {name!r}; allowed {list(BASELINES)}")
+    return table[name](env)
