@@ -1,16 +1,25 @@
 """Social force crowd (Helbing & Molnar 1995, Phys. Rev. E 51:4282; body terms of Helbing, Farkas &
-Vicsek 2000, Nature 407:487) as Warp kernels, one thread per pedestrian.
+Vicsek 2000, Nature 407:487) with an anticipatory time-to-collision term (Karamouzas, Skinner & Guy 2014,
+Phys. Rev. Lett. 113:238701) as Warp kernels, one thread per pedestrian.
 
 Each pedestrian i with desired speed v0_i toward its goal feels
     f_i = m (v0_i e_i - v_i) / tau                                          (drive)
-        + sum_j [A exp((r_ij - d_ij) / B) + k g(r_ij - d_ij)] n_ij w(phi_ij)  (other people)
+        + sum_j [A exp((r_ij - d_ij) / B) + k g(r_ij - d_ij)] n_ij w(phi_ij)  (other people: body repulsion)
+        + sum_j m k_T / tau_ij^2 exp(-tau_ij / tau0) (2 / tau_ij + 1 / tau0) grad tau_ij   (anticipation)
         + sum_W [A_w exp((r_i - d_iW) / B_w) + k g(r_i - d_iW)] n_iW        (walls, pillars, benches)
         + A_r exp((r_i + R - d_ir) / B_r) n_ir w(phi_ir)                    (the robot; not if inattentive)
-with g(x) = max(x, 0) and the anisotropy w(phi) = lambda + (1 - lambda) (1 + cos phi) / 2. The force acts on
-the torso body through ``State.body_f``; legs follow through the soft hips, and bodies touch through the
-physics (Newton's contacts between people and walls; our compliant contact with the robot).
+with g(x) = max(x, 0), the anisotropy w(phi) = lambda + (1 - lambda) (1 + cos phi) / 2 and tau_ij the time
+until i and j touch if both keep their velocities (closing pairs only; k_T = 1.5 m^2/s^2, tau0 = 3 s as
+fitted by Karamouzas et al.). The anticipation term makes walkers step aside early for oncoming people
+instead of braking into them.
+Walkers keep to the right half of their stream axis (lanes, see ``update_goals``); without lanes and
+anticipation the circular force alone jams a bidirectional corridor from about 1 p/m^2 on.
+The force acts on the torso body through ``State.body_f``; legs follow through the soft hips, and bodies
+touch through the physics (Newton's contacts between people and walls; our compliant contact with the robot).
 Standing pedestrians (waiting, as on a platform) hold an anchor: their desired velocity is
-min(v0, |anchor - x| / tau) toward it, so a push displaces them and they step back.
+min(v0, |anchor - x| / tau) toward it, so a push displaces them and they step back; they keep their facing.
+Calibration: tests/test_crowd.py checks the mean walking speed against Weidmann's (1993) fundamental
+diagram (within 20 % at 0.5, 1.0, 1.6 p/m^2); benchmarks/fundamental_diagram.py plots 0.25 to 2.0 p/m^2.
 """
 
 import warp as wp
@@ -19,6 +28,45 @@ from kernels.geometry import closest_point_obb_2d, signed_distance_obb_2d, wrap_
 
 FLAG_STANDING = wp.constant(1)
 FLAG_INATTENTIVE = wp.constant(2)
+
+# Anticipatory (time-to-collision) interaction of Karamouzas, Skinner & Guy (2014), "Universal power law
+# governing pedestrian interactions", PRL 113:238701: E(tau) = k / tau^2 exp(-tau / tau0), fitted to
+# pedestrian trajectory data with k = 1.5 m^2/s^2 (per unit mass) and tau0 = 3 s.
+TTC_STRENGTH_M2_PER_S2 = wp.constant(1.5)
+TTC_HORIZON_S = wp.constant(3.0)
+TTC_RANGE_M = wp.constant(6.0)              # neighbours further away are ignored (tau >> tau0 at walking speed)
+TTC_MAX_ACCEL_MPS2 = wp.constant(5.0)       # per pair; keeps grazing encounters (tau, sqrt(disc) -> 0) finite
+# Lanes: walkers keep to the right half of their corridor (right-hand traffic; bidirectional flows
+# self-organise into lanes, Helbing & Molnar 1995, and a right-side preference in avoidance is measured by
+# Moussaid et al. 2009, Proc. R. Soc. B 276:2755). They steer for a point this far ahead on their lane.
+LANE_LOOKAHEAD_M = wp.constant(3.0)
+LANE_MIN_OFFSET_M = wp.constant(0.3)        # lanes keep this far right of the axis (no one walks the centre line)
+
+
+@wp.func
+def time_to_collision_force(x: wp.vec2, v: wp.vec2, radius_sum: float, k: float, tau0: float):
+    """Anticipatory force per unit mass on i (Karamouzas, Skinner & Guy 2014, PRL 113:238701).
+
+    x = x_i - x_j, v = v_i - v_j; tau is the time until the two discs of radius sum R touch if both keep
+    their velocities; E(tau) = k / tau^2 exp(-tau / tau0) and f = -grad_x E. Zero when not closing or overlapping.
+    """
+    a = wp.dot(v, v)
+    b = wp.dot(x, v)
+    c = wp.dot(x, x) - radius_sum * radius_sum
+    disc = b * b - a * c
+    if b >= 0.0 or c <= 0.0 or disc <= 0.0 or a < 1.0e-8:
+        return wp.vec2(0.0, 0.0)
+    sd = wp.sqrt(disc)
+    tau = (-b - sd) / a
+    if tau <= 0.0:
+        return wp.vec2(0.0, 0.0)
+    tau = wp.max(tau, 0.05)
+    mag = k * wp.exp(-tau / tau0) / (tau * tau) * (2.0 / tau + 1.0 / tau0)
+    f = (x + v * tau) * (mag / wp.max(sd, 0.05))
+    fm = wp.length(f)
+    if fm > TTC_MAX_ACCEL_MPS2:
+        f = f * (TTC_MAX_ACCEL_MPS2 / fm)
+    return f
 
 
 @wp.func
@@ -80,10 +128,16 @@ def social_force(
     for j in range(ped_active.shape[1]):
         if j == i or ped_active[w, j] == 0:
             continue
-        pj = wp.transform_get_translation(body_q[ped_first_body[w, j]])
+        bj = ped_first_body[w, j]
+        pj = wp.transform_get_translation(body_q[bj])
         dvec = xi - wp.vec2(pj[0], pj[1])
         d = wp.length(dvec)
-        if d > 3.0 or d < 1.0e-6:
+        if d > TTC_RANGE_M or d < 1.0e-6:
+            continue
+        vj3 = wp.spatial_top(body_qd[bj])
+        f = f + time_to_collision_force(dvec, vi - wp.vec2(vj3[0], vj3[1]), 2.0 * ped_radius,
+                                        TTC_STRENGTH_M2_PER_S2, TTC_HORIZON_S) * ped_mass
+        if d > 3.0:
             continue
         n = dvec / d
         overlap = 2.0 * ped_radius - d
@@ -121,13 +175,15 @@ def social_force(
     fm = wp.length(f)
     if fm > max_force:
         f = f * (max_force / fm)
-    # turn to face the walking direction (cosmetic for the physics, matters for where the legs are)
+    # walkers turn to face the walking direction (matters for where the legs are); standing people keep
+    # their facing: one pushed aside does not turn round to face where it is pushed (only damped yaw)
     yaw = yaw_of(wp.transform_get_rotation(Xi))
     heading = yaw
-    if wp.length(vi) > 0.2:
-        heading = wp.atan2(vi[1], vi[0])
-    elif dg > 0.3:
-        heading = wp.atan2(e[1], e[0])
+    if (flags & FLAG_STANDING) == 0:
+        if wp.length(vi) > 0.2:
+            heading = wp.atan2(vi[1], vi[0])
+        elif dg > 0.3:
+            heading = wp.atan2(e[1], e[0])
     omega = wp.spatial_bottom(body_qd[bi])[2]
     tz = yaw_kp * wrap_angle(heading - yaw) - yaw_kd * omega
     ped_drive[w, i] = wp.spatial_vector(wp.vec3(f[0], f[1], 0.0), wp.vec3(0.0, 0.0, tz))
@@ -164,21 +220,40 @@ def update_goals(
     ped_active: wp.array2d(dtype=wp.int32),
     ped_flags: wp.array2d(dtype=wp.int32),
     ped_stream: wp.array2d(dtype=wp.vec4),          # (x0, y0, x1, y1) of the pedestrian's stream axis
-    ped_lateral: wp.array2d(dtype=float),           # lateral offset from the axis [m]
+    ped_lateral: wp.array2d(dtype=float),           # out: the walker's lane, lateral offset from the axis [m]
     ped_direction: wp.array2d(dtype=wp.int32),      # +1: toward (x1, y1); -1: toward (x0, y0)
     reached_radius: float,
     ped_goal: wp.array2d(dtype=wp.vec2),
 ):
-    """Walking pedestrians that reached their goal turn round and head for the other end of their stream."""
+    """Walkers keep to the right half of their stream: their lane is their current lateral offset if that is
+    on their right (at least ``LANE_MIN_OFFSET_M`` from the axis), else its mirror image; they head for a
+    point ``LANE_LOOKAHEAD_M`` ahead on their lane, and turn round (changing lanes, a U-turn) when they get
+    within ``reached_radius`` of the end of the axis."""
     w, i = wp.tid()
     if ped_active[w, i] == 0 or (ped_flags[w, i] & FLAG_STANDING) != 0:
         return
     p = wp.transform_get_translation(body_q[ped_first_body[w, i]])
-    if wp.length(ped_goal[w, i] - wp.vec2(p[0], p[1])) > reached_radius:
-        return
-    d = -ped_direction[w, i]
-    ped_direction[w, i] = d
-    ped_goal[w, i] = stream_goal(ped_stream[w, i], ped_lateral[w, i], d)
+    x = wp.vec2(p[0], p[1])
+    axis = ped_stream[w, i]
+    a = wp.vec2(axis[0], axis[1])
+    ab = wp.vec2(axis[2], axis[3]) - a
+    length = wp.length(ab)
+    t = ab / wp.max(length, 1.0e-6)
+    nrm = wp.vec2(-t[1], t[0])
+    s = wp.dot(x - a, t)
+    lateral = wp.dot(x - a, nrm)
+    d = ped_direction[w, i]
+    end_s = length
+    if d < 0:
+        end_s = 0.0
+    if wp.abs(end_s - s) <= reached_radius:
+        d = -d
+        ped_direction[w, i] = d
+    # the right of a walker heading +t is -nrm: its lane has the sign of -d
+    lane = -float(d) * wp.max(wp.abs(lateral), LANE_MIN_OFFSET_M)
+    ped_lateral[w, i] = lane
+    ahead = wp.clamp(s + float(d) * LANE_LOOKAHEAD_M, 0.0, length)
+    ped_goal[w, i] = a + t * ahead + nrm * lane
 
 
 @wp.kernel

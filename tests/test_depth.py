@@ -15,7 +15,7 @@ import pytest
 import warp as wp
 
 wp.config.enable_backward = False
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 
 import newton  # noqa: E402
 

@@ -8,7 +8,7 @@ import numpy as np
 import warp as wp
 
 wp.config.enable_backward = False
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 
 from kernels import labels as kl  # noqa: E402
 from warpcrowd.config import CameraConfig, TaskConfig  # noqa: E402

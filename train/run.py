@@ -87,9 +87,15 @@ def main(argv=None):
 
     runner.logger.log = log_with_progress
     t_train = time.perf_counter()
+    interrupted = False
     if todo:
-        runner.learn(todo)
+        try:
+            runner.learn(todo)
+        except KeyboardInterrupt:                      # Ctrl-C / SIGINT: keep what was learned
+            interrupted = True
+            print("\n[warpcrowd] interrupted: saving the last completed iteration", flush=True)
     bar.close()
+    todo = runner.current_learning_iteration + 1 - done_it if interrupted else todo
     wall = time.perf_counter() - t_train
     final = os.path.join(log_dir, f"model_{runner.current_learning_iteration}.pt")
     if not os.path.exists(final):

@@ -1,0 +1,49 @@
+"""The crowd's fundamental diagram (CPU): mean walking speed against density in a straight corridor
+compared with Weidmann's (1993) relation for pedestrian flows.
+
+Reference: Weidmann, U. (1993), "Transporttechnik der Fussgaenger - Transporttechnische Eigenschaften des
+Fussgaengerverkehrs (Literaturauswertung)", Schriftenreihe des IVT Nr. 90, ETH Zurich:
+    v(rho) = 1.34 m/s * (1 - exp(-1.913 p/m^2 * (1/rho - 1/5.4 p/m^2)))
+i.e. 1.298 m/s at 0.5 p/m^2, 1.058 m/s at 1.0 p/m^2 and 0.762 m/s at 1.6 p/m^2.
+
+Set-up (tests/physics_fixtures.measure_fundamental_diagram): a 4 m x 12 m corridor, walkers only, two
+opposing streams in lanes (right-hand traffic) that turn round at the ends, the robot parked outside.
+One world per density in one model (one compile). Measured in the middle 6 m after a 2 s warm-up over
+4 s of simulated time; the reference is taken at the density measured there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+wp.config.enable_backward = False
+wp.config.log_level = wp.LOG_WARNING
+
+import physics_fixtures as F  # noqa: E402
+
+WEIDMANN_1993 = {0.5: 1.298, 1.0: 1.058, 1.6: 0.762}     # m/s, from the formula above
+TOLERANCE = 0.20
+
+
+def test_weidmann_reference_values():
+    for rho, v in WEIDMANN_1993.items():
+        assert abs(float(F.weidmann_speed_mps(rho)) - v) < 1e-3
+
+
+def test_mean_walking_speed_follows_weidmann_fundamental_diagram():
+    res = F.measure_fundamental_diagram(sorted(WEIDMANN_1993), warmup_s=2.0, measure_s=4.0)
+    assert res["blowups"] == 0
+    lines = []
+    for rho, local, v, ref in zip(res["nominal_ppm2"], res["local_ppm2"], res["speed_mps"], res["weidmann_mps"]):
+        lines.append(f"rho {rho:.2f} (measured {local:.2f}) p/m^2: v {v:.3f} m/s, Weidmann {ref:.3f} "
+                     f"(at nominal {WEIDMANN_1993[float(rho)]:.3f})")
+    msg = "\n".join(lines)
+    # the window really holds the densities we mean to test
+    assert np.all(np.abs(res["local_ppm2"] - res["nominal_ppm2"]) < 0.3 * res["nominal_ppm2"]), msg
+    assert np.all(np.abs(res["speed_mps"] - res["weidmann_mps"]) < TOLERANCE * res["weidmann_mps"]), msg
+    nominal_ref = np.array([WEIDMANN_1993[float(r)] for r in res["nominal_ppm2"]])
+    assert np.all(np.abs(res["speed_mps"] - nominal_ref) < TOLERANCE * nominal_ref), msg
+    # and it falls with density
+    assert np.all(np.diff(res["speed_mps"]) < 0), msg
+    print(msg)
