@@ -34,12 +34,20 @@ def parse(argv=None):
     p.add_argument("--save_interval", type=int, default=None, help="iterations between checkpoints (default 50)")
     p.add_argument("--mixed_precision", action="store_true", help="bf16 autocast in the learner")
     p.add_argument("--no_export", action="store_true", help="skip the TorchScript/ONNX export at the end")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-GPU: launch with torchrun; each rank uses cuda:LOCAL_RANK, its own seed and hallways")
     return p.parse_args(argv)
 
 
 def main(argv=None):
     args = parse(argv)
     cfg = config_from_args(args)
+    plan = None
+    if args.distributed:
+        from warpcrowd.distributed import plan_rank
+
+        plan = plan_rank(cfg.seed, cfg.scene.layout_seed, cfg.device)
+        cfg.device, cfg.seed, cfg.scene.layout_seed = plan.device, plan.seed, plan.layout_seed
     if args.max_steps is not None:
         cfg.train.max_steps = args.max_steps
     if args.num_steps_per_env is not None:
@@ -62,6 +70,8 @@ def main(argv=None):
 
     torch.manual_seed(cfg.seed)
     log_dir = args.log_dir or os.path.join("logs", time.strftime("%Y-%m-%d_%H-%M-%S"))
+    if plan is not None and not plan.is_main:
+        log_dir = None                                # rank 0 alone logs and writes checkpoints
     t0 = time.perf_counter()
     env = WarpCrowdEnv(cfg)
     print(f"[warpcrowd] {cfg.num_envs} worlds on {env.device}; {len(env.layouts)} hallways; "
@@ -97,6 +107,8 @@ def main(argv=None):
     bar.close()
     todo = runner.current_learning_iteration + 1 - done_it if interrupted else todo
     wall = time.perf_counter() - t_train
+    if log_dir is None:
+        return 0
     final = os.path.join(log_dir, f"model_{runner.current_learning_iteration}.pt")
     if not os.path.exists(final):
         runner.save(final)
