@@ -242,3 +242,22 @@ def test_scenes_usd_imports_nothing_from_warpcrowd():
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else []
             assert not any(n.split(".")[0] == "warpcrowd" for n in names), f
+
+
+def test_layout_cache_roundtrip_and_invalidation(tmp_path):
+    """The pxr-free cache returns exactly what read_stage did, and is ignored once the stage changes."""
+    from scenes_usd.cache import read_cache, write_cache
+    from scenes_usd.generate import generate_layout
+    from scenes_usd.usd_io import read_stage, write_stage
+
+    p = tmp_path / "h.usda"
+    write_stage(generate_layout(4), p)
+    lay = read_stage(p)
+    write_cache(p, lay)
+    back = read_cache(p)
+    assert back is not None and back.name == lay.name and back.kind == lay.kind
+    np.testing.assert_array_equal(back.boxes, lay.boxes)
+    np.testing.assert_array_equal(back.occupancy, lay.occupancy)
+    assert len(back.routes) == len(lay.routes) and back.box_kinds == lay.box_kinds
+    p.write_text(p.read_text() + "\n")
+    assert read_cache(p) is None

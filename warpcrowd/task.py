@@ -53,8 +53,12 @@ def load_layouts(scene_cfg, generate_if_missing: bool = True):
     ``scene.stage_paths`` if given; otherwise ``scene.num_layouts`` stages generated with ``layout_seed``
     into ``scene.stage_dir`` (or a cache folder), written once and read back with pxr.
     """
+    from scenes_usd.cache import load_layouts_cached
     from scenes_usd.generate import generate_set
-    from scenes_usd.usd_io import load_layouts as read_all, write_stage
+    from scenes_usd.usd_io import load_layouts as read_stages, write_stage
+
+    def read_all(paths):
+        return load_layouts_cached(paths, read_stages)
 
     if scene_cfg.stage_paths:
         return read_all(scene_cfg.stage_paths)
