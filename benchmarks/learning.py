@@ -14,6 +14,7 @@ import datetime
 import json
 import os
 import sys
+import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -26,9 +27,9 @@ def rollout(env, policy, steps):
     returns, reached, violations = [], 0, 0
     obs = env.get_observations()
     for _ in range(steps):
-        with torch.inference_mode():
+        with torch.inference_mode():            # as rsl-rl's rollout: env tensors are inference tensors
             a = policy(obs)
-        obs, r, d, _ = env.step(a)
+            obs, r, d, _ = env.step(a)
         ret += r
         done = d.bool()
         if done.any():
@@ -70,7 +71,8 @@ def main(argv=None):
     rand = rollout(env, lambda o: torch.rand((env.num_envs, 3), device=env.device, generator=g) * 2 - 1,
                    args.eval_steps)
     print("random:", rand, flush=True)
-    runner = WarpCrowdRunner(env, make_runner_cfg(cfg.train), log_dir=None, device=env.device)
+    log_dir = os.path.join(tempfile.gettempdir(), "warpcrowd_learning_bench")
+    runner = WarpCrowdRunner(env, make_runner_cfg(cfg.train), log_dir=log_dir, device=env.device)
     t = time.perf_counter()
     runner.learn(args.iterations)
     train_s = time.perf_counter() - t

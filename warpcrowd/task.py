@@ -167,6 +167,7 @@ class WarpCrowdEnv(VecEnv):
         for v in self.ep.values():
             v.masked_fill_(m, 0.0)
 
+    @torch.inference_mode()
     def reset_trials(self, layout, episode, rng_key, density):
         """Start a batch of evaluation trials: pin each world's hallway, episode, crowd draw and density
         (host arrays of length N), reset every world, and return the first observations."""
@@ -208,6 +209,7 @@ class WarpCrowdEnv(VecEnv):
     def get_observations(self) -> TensorDict:
         return self._obs
 
+    @torch.inference_mode()                           # the env holds no autograd state; rsl-rl steps it so too
     def step(self, actions: torch.Tensor):
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
