@@ -227,8 +227,9 @@ def update_goals(
 ):
     """Walkers keep to the right half of their stream: their lane is their current lateral offset if that is
     on their right (at least ``LANE_MIN_OFFSET_M`` from the axis), else its mirror image; they head for a
-    point ``LANE_LOOKAHEAD_M`` ahead on their lane, and turn round (changing lanes, a U-turn) when they get
-    within ``reached_radius`` of the end of the axis."""
+    point ``LANE_LOOKAHEAD_M`` ahead on their lane (straight across first when on the wrong side), and turn
+    round when they get within ``reached_radius`` of the end of the axis: a U-turn into the other lane, so
+    the two streams circulate as on a racetrack instead of meeting head-on."""
     w, i = wp.tid()
     if ped_active[w, i] == 0 or (ped_flags[w, i] & FLAG_STANDING) != 0:
         return
@@ -246,13 +247,15 @@ def update_goals(
     end_s = length
     if d < 0:
         end_s = 0.0
-    if wp.abs(end_s - s) <= reached_radius:
+    if wp.abs(end_s - s) <= wp.min(reached_radius, 0.3 * length):    # short axes: no flip-flopping
         d = -d
         ped_direction[w, i] = d
     # the right of a walker heading +t is -nrm: its lane has the sign of -d
     lane = -float(d) * wp.max(wp.abs(lateral), LANE_MIN_OFFSET_M)
     ped_lateral[w, i] = lane
     ahead = wp.clamp(s + float(d) * LANE_LOOKAHEAD_M, 0.0, length)
+    if lateral * lane < 0.0:
+        ahead = s        # on the wrong side (just turned round, or spawned there): step across first
     ped_goal[w, i] = a + t * ahead + nrm * lane
 
 

@@ -187,7 +187,7 @@ def reset_worlds(
         t = wp.normalize(wp.vec2(axis[2], axis[3]) - a)
         lateral = wp.dot(q - a, wp.vec2(-t[1], t[0]))
         direction = int(1)
-        if bidirectional != 0 and wp.randf(rng) < 0.5:
+        if bidirectional != 0 and lateral > 0.0:        # left half walks the other way: lanes from the start
             direction = -1
         ped_stream[w, p] = axis
         ped_lateral[w, p] = lateral

@@ -16,6 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 import warp as wp
 
+from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
 from scenes_usd.layout import HallwayLayout
 from warpcrowd.config import (CrowdConfig, PedestrianBodyConfig, PhysicsConfig, RobotConfig, SceneConfig,
                               WarpCrowdConfig)
@@ -142,7 +143,6 @@ def place_pedestrian(world: CrowdWorld, w: int, p: int, xy, yaw: float = 0.0, go
     _set_rows(world.state_0.body_q, rows)
     _set_rows(world.state_0.body_qd, {b: np.zeros(6, np.float32) for b in rows})
     _set_rows(world.model.joint_X_p, {jr: np.r_[0.0, 0.0, pc.hip_height_m, 0.0, 0.0, 0.0, 1.0]})
-    from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
     flags = (int(FLAG_STANDING) if standing else 0) | (int(FLAG_INATTENTIVE) if inattentive else 0)
     _set_rows(world.ped_flags, {(w, p): flags})
     _set_rows(world.ped_active, {(w, p): 1})
@@ -233,17 +233,17 @@ def weidmann_speed_mps(density_ppm2):
     return 1.34 * (1.0 - np.exp(-1.913 * (1.0 / rho - 1.0 / 5.4)))
 
 
-def measure_fundamental_diagram(densities, width_m: float = 4.0, length_m: float = 12.0, warmup_s: float = 2.0,
-                                measure_s: float = 4.0, window_half_length_m: float = 3.0,
+def measure_fundamental_diagram(densities, width_m: float = 4.0, length_m: float = 12.0, warmup_s: float = 3.0,
+                                measure_s: float = 5.0, window_half_length_m: float = 3.0,
                                 ordered_lanes: bool = True, seed: int = 0, crowd: dict | None = None,
                                 progress=None) -> dict:
     """Mean walking speed against density in a straight corridor, one world per density, one model.
 
-    Walkers only (standing_fraction 0), two opposing streams that turn round at the ends; the robot is
-    parked outside the corridor (6 m from it, beyond every interaction range). With ``ordered_lanes``
-    the walkers start in two lanes, those on the right half (y < 0) walking +x and the others -x (right-hand
-    traffic, the ordered bidirectional flow of Zhang et al. 2012, J. Stat. Mech. P02002), all at their
-    desired speed. Speed and density are measured in the middle of the corridor (|x| < window half
+    Walkers only (standing_fraction 0), two opposing streams that keep right and turn round near the ends
+    (kernels.crowd.update_goals); the robot is parked outside the corridor (6 m from it, beyond every
+    interaction range). With ``ordered_lanes`` the walkers start in their lanes, those on the right half
+    (y < 0) walking +x and the others -x (the ordered bidirectional flow of Zhang et al. 2012, J. Stat.
+    Mech. P02002); otherwise with the reset's random directions. All start at their desired speed. Speed and density are measured in the middle of the corridor (|x| < window half
     length, away from the turning zones), sampled once per control step after the warm-up.
 
     Returns nominal density, measured local density [p/m^2], mean speed [m/s], Weidmann's speed at the

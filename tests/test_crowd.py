@@ -8,8 +8,11 @@ i.e. 1.298 m/s at 0.5 p/m^2, 1.058 m/s at 1.0 p/m^2 and 0.762 m/s at 1.6 p/m^2.
 
 Set-up (tests/physics_fixtures.measure_fundamental_diagram): a 4 m x 12 m corridor, walkers only, two
 opposing streams in lanes (right-hand traffic) that turn round at the ends, the robot parked outside.
-One world per density in one model (one compile). Measured in the middle 6 m after a 2 s warm-up over
-4 s of simulated time; the reference is taken at the density measured there.
+One world per density in one model (one compile). Measured in the middle 6 m after a 3 s warm-up over
+5 s of simulated time; the reference is taken at the density measured there (and, as a second check, at
+the nominal density). The walkers start in their lanes (those on the right of the axis walk one way, the
+others the other way), as an ordered bidirectional flow; from a random start the lanes form within a few
+seconds (benchmarks/fundamental_diagram.py --unordered).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ def test_weidmann_reference_values():
 
 
 def test_mean_walking_speed_follows_weidmann_fundamental_diagram():
-    res = F.measure_fundamental_diagram(sorted(WEIDMANN_1993), warmup_s=2.0, measure_s=4.0)
+    res = F.measure_fundamental_diagram(sorted(WEIDMANN_1993), warmup_s=3.0, measure_s=5.0)
     assert res["blowups"] == 0
     lines = []
     for rho, local, v, ref in zip(res["nominal_ppm2"], res["local_ppm2"], res["speed_mps"], res["weidmann_mps"]):

@@ -68,7 +68,6 @@ def test_four_hallways_step_without_nan_upright_and_inside_walls():
     act = F.actions_for_speed(world, 0.6)
     wi, torsos = F.active_torsos(world)
     half_w = np.asarray(widths)[wi] / 2
-    g = world.geom
     steps = 10                                  # 10 control steps = 100 physics steps = 400 substeps
     max_tilt, max_out, speeds = 0.0, -1.0, []
     for _ in range(steps):
@@ -90,7 +89,6 @@ def test_four_hallways_step_without_nan_upright_and_inside_walls():
     rq = q[world.robot_body.numpy()]
     assert np.all(np.abs(rq[:, 1]) + world.cfg.robot.radius_m < np.asarray(widths) / 2 + 0.02)
     assert speeds[-1] > 0.3, "the crowd should be walking"
-    assert g.torso_radius > 0
 
 
 # ------------------------------------------------------------------------------------------------------

@@ -110,8 +110,10 @@ class CrowdConfig(_Validated):
     desired_speed_min_mps: float = 0.5
     desired_speed_max_mps: float = 2.0
     relaxation_time_s: float = 0.5
-    repulsion_strength_N: float = 2000.0  # A in HFV 2000
-    repulsion_range_m: float = 0.08       # B in HFV 2000
+    # A, B: between Helbing & Molnar 1995 (m V0 / sigma = 75 * 2.1 / 0.3 = 525 N, sigma = 0.3 m) and HFV 2000
+    # (2000 N, 0.08 m, a panicking crowd); chosen on Weidmann's fundamental diagram (tests/test_crowd.py)
+    repulsion_strength_N: float = 1000.0  # A
+    repulsion_range_m: float = 0.12       # B
     body_force_N_per_m: float = 1.2e5     # k in HFV 2000 (only on overlap; physics contacts also act)
     wall_repulsion_strength_N: float = 2000.0
     wall_repulsion_range_m: float = 0.08
@@ -121,7 +123,7 @@ class CrowdConfig(_Validated):
     standing_fraction: float = 0.2        # pedestrians standing/waiting (subway platform)
     inattentive_fraction: float = 0.2     # pedestrians that ignore the robot (phones, facing away)
     bidirectional: bool = True            # two opposing streams along the hallway
-    goal_reached_radius_m: float = 0.5
+    goal_reached_radius_m: float = 1.5    # walkers turn round this far before the end of their stream axis
     max_drive_force_N: float = 400.0      # cap on the self-driven force of one person
 
     def validate(self):
