@@ -127,6 +127,8 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
         raise CheckpointError(f"checkpoint {path!r}: file not found")
     if os.path.getsize(path) == 0:
         raise CheckpointError(f"checkpoint {path!r}: file is empty (truncated write?)")
+    if map_location is None and not torch.cuda.is_available():
+        map_location = "cpu"                          # a checkpoint trained on a GPU loads on a CPU-only machine
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:

@@ -1,0 +1,44 @@
+"""Export a warpcrowd checkpoint's actor to TorchScript and ONNX (no auxiliary heads), atomically.
+
+    python train/export.py --checkpoint checkpoints/h200_5m_paper/model_49.pt --out checkpoints/h200_5m_paper
+
+The actor is rebuilt from the runner config stored in the checkpoint (weights-only load) on a tiny CPU env
+that supplies the observation shapes; the ONNX export is checked against the torch policy (max |diff|).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from warpcrowd.cli import StrictParser, run_main  # noqa: E402
+
+
+def main(argv=None):
+    p = StrictParser(description=__doc__)
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+    import torch
+
+    from warpcrowd.checkpoint import load_checkpoint
+    from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
+    from warpcrowd.evaluation import load_policy
+    from warpcrowd.policy import export_policy, onnx_actions
+    from warpcrowd.task import WarpCrowdEnv
+
+    load_checkpoint(args.checkpoint)                      # fail early, clearly, on a bad file
+    env = WarpCrowdEnv(WarpCrowdConfig(num_envs=1, device="cpu", scene=SceneConfig(num_layouts=2),
+                                       crowd=CrowdConfig(max_pedestrians=8)))
+    policy = load_policy(args.checkpoint, env)
+    paths = export_policy(policy.actor, args.out)
+    obs = env.get_observations()
+    diff = float(abs(torch.as_tensor(onnx_actions(paths["onnx"], obs)) - policy(obs)).max())
+    print(f"[warpcrowd] exported {paths}; ONNX vs torch max |diff| = {diff:.2e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_main(main))
