@@ -24,19 +24,17 @@ Observation groups (fresh tensors each step; rsl-rl keeps references):
 
 from __future__ import annotations
 
-import math
 import os
 import tempfile
 import time
 
-import numpy as np
 import torch
 import warp as wp
 from tensordict import TensorDict
 
 from rsl_rl.env import VecEnv
 from warpcrowd import rewards as reward_terms
-from warpcrowd.config import ConfigError, WarpCrowdConfig
+from warpcrowd.config import WarpCrowdConfig
 from warpcrowd.device import resolve_device
 from warpcrowd.planner import build_episode_table
 from warpcrowd.sensors import AuxLabels, DepthSensor
@@ -362,4 +360,3 @@ def make_env(cfg: WarpCrowdConfig) -> WarpCrowdEnv:
     return WarpCrowdEnv(cfg)
 
 
-__all__ = ["WarpCrowdEnv", "make_env", "load_layouts", "ConfigError", "math", "np"]

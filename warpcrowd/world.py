@@ -102,8 +102,8 @@ class CrowdWorld:
     def __init__(self, cfg: WarpCrowdConfig, layouts, episodes, device: str):
         self.cfg = cfg
         self.device = device
-        self.num_worlds = N = cfg.num_envs
-        self.max_peds = P = cfg.crowd.max_pedestrians
+        self.num_worlds = cfg.num_envs
+        self.max_peds = cfg.crowd.max_pedestrians
         self.max_boxes = B = cfg.scene.max_boxes
         self.layouts = layouts
         self.episodes = episodes
@@ -350,7 +350,7 @@ class CrowdWorld:
                   outputs=[self.cmd_vel, self.cmd_yaw, self.actions_clean, self.bad_action_count])
 
     def _crowd_drive(self, s):
-        c, g = self.cfg.crowd, self.geom
+        c = self.cfg.crowd
         wp.launch(kcrowd.update_goals, dim=(self.num_worlds, self.max_peds), device=self.device, inputs=[
             s.body_q, self.ped_first_body, self.ped_active, self.ped_flags, self.ped_stream, self.ped_lateral,
             self.ped_direction, c.goal_reached_radius_m], outputs=[self.ped_goal])
