@@ -22,17 +22,12 @@ from __future__ import annotations
 
 import warp as wp
 
+from kernels.geometry import yaw_of
+
 
 # --------------------------------------------------------------------------------------------------
 # Poses
 # --------------------------------------------------------------------------------------------------
-
-
-@wp.func
-def yaw_from_quat(q: wp.quat) -> float:
-    """Heading [rad] of a rotation about +z (the yaw of its x axis projected on the floor)."""
-    # Warp quaternions are (x, y, z, w).
-    return wp.atan2(2.0 * (q[3] * q[2] + q[0] * q[1]), 1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]))
 
 
 @wp.func
@@ -60,7 +55,7 @@ def camera_transforms_kernel(
     num_cams = mount_pos.shape[0]
     X = body_q[robot_body[w]]
     p = wp.transform_get_translation(X)
-    yaw = yaw_from_quat(wp.transform_get_rotation(X))
+    yaw = yaw_of(wp.transform_get_rotation(X))
     out_camera_tf[w * num_cams + c] = camera_pose(wp.vec2(p[0], p[1]), yaw, mount_pos[c], mount_rot[c])
 
 
@@ -74,7 +69,7 @@ def robot_planar_pose_kernel(
     w = wp.tid()
     X = body_q[robot_body[w]]
     p = wp.transform_get_translation(X)
-    out_pose[w] = wp.vec3(p[0], p[1], yaw_from_quat(wp.transform_get_rotation(X)))
+    out_pose[w] = wp.vec3(p[0], p[1], yaw_of(wp.transform_get_rotation(X)))
 
 
 @wp.kernel(enable_backward=False)

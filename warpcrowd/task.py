@@ -181,7 +181,7 @@ class WarpCrowdEnv(VecEnv):
         self.world.set_density(lo, hi)
 
     # ------------------------------------------------------------------ sensing
-    def _render_and_label(self, reset_mask_i32: torch.Tensor | None):
+    def _render_and_label(self, reset_mask_i32: torch.Tensor | None = None):
         if self.render_depth or not getattr(self, "_rendered_once", False):
             self.depth.update(self.world.state_0)
             self._rendered_once = True
