@@ -24,6 +24,7 @@ from kernels import control as kcontrol
 from kernels import crowd as kcrowd
 from kernels import resets as kresets
 from warpcrowd.config import ConfigError, WarpCrowdConfig
+from warpcrowd.planner import inflate
 
 Dof = newton.ModelBuilder.JointDofConfig
 ShapeCfg = newton.ModelBuilder.ShapeConfig
@@ -71,19 +72,9 @@ class PedestrianGeometry:
 def hex_lattice_candidates(occupancy: np.ndarray, origin_xy, resolution_m: float,
                            spacing_m: float = SPAWN_SPACING_M, clearance_m: float = SPAWN_CLEARANCE_M):
     """Points of a hexagonal lattice that lie on free cells at least ``clearance_m`` from blocked ones."""
-    occ = occupancy.astype(bool)
-    r = int(math.ceil(clearance_m / resolution_m))
-    blocked = occ.copy()
-    H, W = occ.shape
-    for dy in range(-r, r + 1):          # disc dilation by shifted ORs (host, once per layout)
-        for dx in range(-r, r + 1):
-            if dx * dx + dy * dy > r * r:
-                continue
-            sh = np.ones_like(occ)
-            ys, yd = (slice(max(dy, 0), H), slice(0, H - max(dy, 0))) if dy >= 0 else (slice(0, H + dy), slice(-dy, H))
-            xs, xd = (slice(max(dx, 0), W), slice(0, W - max(dx, 0))) if dx >= 0 else (slice(0, W + dx), slice(-dx, W))
-            sh[yd, xd] = occ[ys, xs]
-            blocked |= sh
+    # hallway grids have a blocked border, so treating cells outside the grid as free changes nothing here
+    blocked = inflate(occupancy, int(math.ceil(clearance_m / resolution_m)))
+    H, W = blocked.shape
     x0, y0 = float(origin_xy[0]), float(origin_xy[1])
     pts = []
     row_h = spacing_m * math.sqrt(3) / 2
