@@ -17,7 +17,7 @@ above it cannot be pressed down).
 
 import warp as wp
 
-from kernels.geometry import yaw_of
+from kernels.geometry import segment_param_2d, yaw_of
 
 # ISO/TS 15066:2016 Table A.2: quasi-static pain thresholds [N] and effective spring constants [N/m]
 # per body region. Index = region id used in the kernels below.
@@ -121,10 +121,7 @@ def robot_person_contact(
         sa = wp.vec2(a2[0], a2[1])
         se = wp.vec2(e2[0], e2[1])
         d = se - sa
-        L2 = wp.dot(d, d)
-        t = float(0.0)
-        if L2 > 1.0e-12:
-            t = wp.clamp(wp.dot(c_xy - sa, d) / L2, 0.0, 1.0)
+        t = segment_param_2d(c_xy, sa, se)
         q = sa + d * t
         n2 = q - c_xy
         dist = wp.length(n2)

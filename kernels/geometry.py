@@ -16,6 +16,17 @@ def yaw_of(q: wp.quat):
 
 
 @wp.func
+def segment_param_2d(p: wp.vec2, a: wp.vec2, b: wp.vec2):
+    """Parameter t in [0, 1] of the point a + t (b - a) of segment ab nearest to p (0 for a degenerate one)."""
+    d = b - a
+    L2 = wp.dot(d, d)
+    t = float(0.0)
+    if L2 > 1.0e-12:
+        t = wp.clamp(wp.dot(p - a, d) / L2, 0.0, 1.0)
+    return t
+
+
+@wp.func
 def closest_point_obb_2d(p: wp.vec2, c: wp.vec2, yaw: float, hx: float, hy: float):
     """Closest point to ``p`` on (or in) the rectangle centred at ``c`` with half extents (hx, hy), rotated by yaw."""
     cs = wp.cos(yaw)

@@ -10,6 +10,7 @@ active ones are placed on a jittered hexagonal lattice of free cells (0.45 m spa
 import warp as wp
 
 from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING, stream_goal
+from kernels.geometry import segment_param_2d
 
 PARK_DEPTH_M = wp.constant(-50.0)
 
@@ -21,12 +22,7 @@ def quat_yaw(yaw: float):
 
 @wp.func
 def seg_dist(p: wp.vec2, a: wp.vec2, b: wp.vec2):
-    d = b - a
-    L2 = wp.dot(d, d)
-    t = float(0.0)
-    if L2 > 1.0e-12:
-        t = wp.clamp(wp.dot(p - a, d) / L2, 0.0, 1.0)
-    return wp.length(p - (a + d * t))
+    return wp.length(p - (a + (b - a) * segment_param_2d(p, a, b)))
 
 
 @wp.kernel

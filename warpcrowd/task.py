@@ -104,6 +104,8 @@ class WarpCrowdEnv(VecEnv):
         self.labels = AuxLabels(N, cfg.camera, cfg.task, PED_FOOTPRINT_RADIUS_M, self.device,
                                 robot_radius_m=cfg.robot.radius_m)
         dev = self.device
+        self._robot_body_idx = wp.to_torch(self.world.robot_body).long()       # static body indices
+        self._ped_first_body_idx = wp.to_torch(self.world.ped_first_body).long()
         self._ped_xy = torch.zeros((N, cfg.crowd.max_pedestrians, 2), device=dev)
         L, E, Pm, _ = self.episodes.path_xy.shape
         self._paths = torch.as_tensor(self.episodes.path_xy.reshape(L * E, Pm, 2), device=dev, dtype=torch.float32)
@@ -136,7 +138,7 @@ class WarpCrowdEnv(VecEnv):
     def robot_pose(self):
         """(x, y, yaw) [m, rad] and planar velocity (vx, vy, omega) of every robot, torch (N, 3) each."""
         bq, bqd = self._tq()
-        rb = wp.to_torch(self.world.robot_body).long()
+        rb = self._robot_body_idx
         q = bq[rb]
         yaw = torch.atan2(2 * (q[:, 6] * q[:, 5] + q[:, 3] * q[:, 4]), 1 - 2 * (q[:, 4] ** 2 + q[:, 5] ** 2))
         v = bqd[rb]
@@ -145,7 +147,7 @@ class WarpCrowdEnv(VecEnv):
     def pedestrian_state(self):
         """Torso xy (N, P, 2), planar velocity (N, P, 2) and the active mask (N, P) bool."""
         bq, bqd = self._tq()
-        fb = wp.to_torch(self.world.ped_first_body).long()
+        fb = self._ped_first_body_idx
         return bq[fb][..., :2], bqd[fb][..., :2], wp.to_torch(self.world.ped_active).bool()
 
     # ------------------------------------------------------------------ resets
