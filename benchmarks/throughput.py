@@ -151,8 +151,8 @@ def main(argv=None):
     p.add_argument("--density", type=float, nargs="+", default=[0.0, 1.0, 1.6])
     p.add_argument("--modes", nargs="+", default=["sim", "sim_depth", "train"], choices=["sim", "sim_depth", "train"])
     p.add_argument("--device", default=None)
-    p.add_argument("--max_pedestrians", type=int, default=48)
-    p.add_argument("--xpbd_iterations", type=int, default=4)
+    p.add_argument("--max_pedestrians", type=int, nargs="+", default=[48], help="pedestrian slots per world")
+    p.add_argument("--xpbd_iterations", type=int, nargs="+", default=[4])
     p.add_argument("--steps", type=int, default=20, help="timed control steps per point")
     p.add_argument("--train_iters", type=int, default=3)
     p.add_argument("--breakdown", action="store_true", help="also measure the per-stage breakdown")
@@ -170,40 +170,43 @@ def main(argv=None):
     card, driver = card_info()
     out = {"card": card, "driver": driver, "date": datetime.date.today().isoformat(),
            "command": "python " + " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:]),
-           "versions": versions(), "device": device, "max_pedestrians": args.max_pedestrians,
-           "xpbd_iterations": args.xpbd_iterations, "results": []}
-    for n in args.num_envs:
-        for rho in args.density:
-            for mode in args.modes:
-                if device.startswith("cuda"):
-                    torch.cuda.reset_peak_memory_stats()
-                cfg = make_cfg(n, rho, device, args.max_pedestrians, args.xpbd_iterations)
-                t0 = time.perf_counter()
-                env = WarpCrowdEnv(cfg, render_depth=(mode != "sim"))
-                build_s = time.perf_counter() - t0
-                rec = {"mode": mode, "num_envs": n, "density": rho, "build_s": round(build_s, 2)}
-                if mode == "train":
-                    rec["steps_per_s"] = time_train(env, args.train_iters)
-                else:
-                    rec["steps_per_s"] = time_env(env, args.steps)
-                if args.breakdown and mode == "sim_depth":
-                    rec["stages_ms"] = stage_breakdown(env)
-                if device.startswith("cuda"):
-                    free, total = wp.get_device(device).free_memory, wp.get_device(device).total_memory
-                    rec["peak_mem_gb"] = round(max(torch.cuda.max_memory_allocated() / 1e9, (total - free) / 1e9), 3)
-                rec["health"] = env.health_counters()
-                print(json.dumps(rec), flush=True)
-                out["results"].append(rec)
-                del env
-                import gc
-                gc.collect()
-    if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        tmp = args.json + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(tmp, args.json)
+           "versions": versions(), "device": device, "results": []}
+    points = [(n, rho, mode, peds, iters) for peds in args.max_pedestrians for iters in args.xpbd_iterations
+              for n in args.num_envs for rho in args.density for mode in args.modes]
+    for n, rho, mode, peds, iters in points:
+        if device.startswith("cuda"):
+            torch.cuda.reset_peak_memory_stats()
+        cfg = make_cfg(n, rho, device, peds, iters)
+        t0 = time.perf_counter()
+        env = WarpCrowdEnv(cfg, render_depth=(mode != "sim"))
+        build_s = time.perf_counter() - t0
+        rec = {"mode": mode, "num_envs": n, "density": rho, "max_pedestrians": peds,
+               "xpbd_iterations": iters, "build_s": round(build_s, 2)}
+        if mode == "train":
+            rec["steps_per_s"] = time_train(env, args.train_iters)
+        else:
+            rec["steps_per_s"] = time_env(env, args.steps)
+        if args.breakdown and mode == "sim_depth":
+            rec["stages_ms"] = stage_breakdown(env)
+        if device.startswith("cuda"):
+            free, total = wp.get_device(device).free_memory, wp.get_device(device).total_memory
+            rec["peak_mem_gb"] = round(max(torch.cuda.max_memory_allocated() / 1e9, (total - free) / 1e9), 3)
+        rec["health"] = env.health_counters()
+        print(json.dumps(rec), flush=True)
+        out["results"].append(rec)
+        del env
+        import gc
+        gc.collect()
+        if args.json:                             # after every point: a run cut short keeps what it measured
+            write_json(args.json, out)
     return out
+
+
+def write_json(path, out):
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        json.dump(out, f, indent=1)
+    os.replace(path + ".tmp", path)
 
 
 if __name__ == "__main__":

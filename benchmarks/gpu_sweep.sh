@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# All GPU measurements of one lent-card call, in priority order; each stops at its own time limit and
+# writes its JSON into $1 (results are kept per point, so a cut-short step still reports what it measured).
+# The JSON files are packed into OUT_DIR/sweep.tgz after every step (a lent card returns only a few files).
+# usage: bash benchmarks/gpu_sweep.sh OUT_DIR TOTAL_BUDGET_S
+set -u
+dest=$1; budget=$2
+out=/tmp/sweep; mkdir -p $out
+start=$(date +%s)
+tag=$(python3 -c "import torch; print(torch.cuda.get_device_name(0).split()[-1].lower().split('-')[0])" 2>/dev/null || echo gpu)
+step() {  # step NAME LIMIT_S command...
+  local name=$1 limit=$2; shift 2
+  local left=$(( budget - ($(date +%s) - start) ))
+  if [ "$left" -lt 20 ]; then echo "== skip $name (budget spent)"; return; fi
+  [ "$limit" -gt "$left" ] && limit=$left
+  echo "== $name (limit ${limit}s, $(( $(date +%s) - start ))s in)"
+  timeout --signal=INT "$limit" "$@" 2>&1 | grep -v "^Module\|it/s\]$" | tail -n 25
+  tar -czf "$dest/sweep.tgz" -C $out .
+}
+T=benchmarks/throughput.py
+step train200   90 python $T --num_envs 200 --density 1.0 --modes sim_depth train --train_iters 5 --json $out/throughput_${tag}_200.json
+for n in 1024 4096; do
+  step depth$n  50 python benchmarks/depth_fps.py --num_worlds $n --peds 30 --device cuda --backend sensor_camera --bvh_update rebuild refit --scenario moved --repeats 3 --json $out/depth_fps_${tag}_$n.json
+done
+step soak       120 python benchmarks/soak.py --device cuda --num_envs 4096 --steps 250 --json $out/soak_${tag}.json
+step scaling    150 python $T --num_envs 256 1024 4096 8192 --density 1.0 --modes sim sim_depth --json $out/throughput_${tag}_scaling.json
+step density    80 python $T --num_envs 4096 --density 0.0 1.6 --modes sim_depth --json $out/throughput_${tag}_density.json
+step peds_iters 100 python $T --num_envs 4096 --density 1.0 --modes sim_depth --max_pedestrians 16 32 64 --json $out/throughput_${tag}_peds.json
+step iters      60 python $T --num_envs 4096 --density 1.0 --modes sim_depth --xpbd_iterations 2 --json $out/throughput_${tag}_iters2.json
+step maxworlds  150 python $T --num_envs 16384 --density 1.0 --modes sim_depth --steps 10 --json $out/throughput_${tag}_16384.json
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > $out/card.csv
+tar -czf "$dest/sweep.tgz" -C $out .
+echo "total $(( $(date +%s) - start ))s"
