@@ -161,29 +161,13 @@ def robot_person_contact(
         ped_peak_dir_robot[w, p] = best_dir
 
 
-@wp.kernel
-def robot_wall_contact(
-    body_q: wp.array(dtype=wp.transform),
-    body_qd: wp.array(dtype=wp.spatial_vector),
-    robot_body: wp.array(dtype=wp.int32),
-    box_pose: wp.array2d(dtype=wp.vec3),            # (N, B) cx, cy, yaw
-    box_half: wp.array2d(dtype=wp.vec3),            # (N, B) hx, hy, hz; hx <= 0 marks an empty slot
-    robot_radius: float,
-    wall_stiffness: float,
-    wall_damping: float,
-    dt: float,
-    body_f: wp.array(dtype=wp.spatial_vector),
-    wall_peak_N: wp.array(dtype=float),
-    wall_impulse_Ns: wp.array(dtype=float),
-):
-    """Robot against static boxes: a stiff, damped penalty contact (walls are not people)."""
-    w = wp.tid()
-    rb = robot_body[w]
-    X = body_q[rb]
-    c3 = wp.transform_get_translation(X)
-    c = wp.vec2(c3[0], c3[1])
-    v3 = wp.spatial_top(body_qd[rb])
-    v = wp.vec2(v3[0], v3[1])
+@wp.func
+def wall_contact_force(c: wp.vec2, v: wp.vec2, w: int, box_pose: wp.array2d(dtype=wp.vec3),
+                       box_half: wp.array2d(dtype=wp.vec3), robot_radius: float, wall_stiffness: float,
+                       wall_damping: float):
+    """Total penalty force [N] of world w's static boxes on a robot disc at c moving at v.
+
+    A function so that Warp's adjoint replays the loop's result (see ``peak_over_people``)."""
     ftot = wp.vec2(0.0, 0.0)
     for i in range(box_pose.shape[1]):
         h = box_half[w, i]
@@ -219,11 +203,59 @@ def robot_wall_contact(
         n = wp.vec2(cs * nl[0] - sn * nl[1], sn * nl[0] + cs * nl[1])   # from wall to robot
         fmag = wp.max(wall_stiffness * pen - wall_damping * wp.dot(v, n), 0.0)
         ftot = ftot + n * fmag
+    return ftot
+
+
+@wp.kernel
+def robot_wall_contact(
+    body_q: wp.array(dtype=wp.transform),
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    robot_body: wp.array(dtype=wp.int32),
+    box_pose: wp.array2d(dtype=wp.vec3),            # (N, B) cx, cy, yaw
+    box_half: wp.array2d(dtype=wp.vec3),            # (N, B) hx, hy, hz; hx <= 0 marks an empty slot
+    robot_radius: float,
+    wall_stiffness: float,
+    wall_damping: float,
+    dt: float,
+    body_f: wp.array(dtype=wp.spatial_vector),
+    wall_peak_N: wp.array(dtype=float),
+    wall_impulse_Ns: wp.array(dtype=float),
+):
+    """Robot against static boxes: a stiff, damped penalty contact (walls are not people)."""
+    w = wp.tid()
+    rb = robot_body[w]
+    X = body_q[rb]
+    c3 = wp.transform_get_translation(X)
+    c = wp.vec2(c3[0], c3[1])
+    v3 = wp.spatial_top(body_qd[rb])
+    v = wp.vec2(v3[0], v3[1])
+    ftot = wall_contact_force(c, v, w, box_pose, box_half, robot_radius, wall_stiffness, wall_damping)
     fm = wp.length(ftot)
     if fm > 0.0:
         wp.atomic_add(body_f, rb, wp.spatial_vector(wp.vec3(ftot[0], ftot[1], 0.0), wp.vec3(0.0, 0.0, 0.0)))
         wall_peak_N[w] = wp.max(wall_peak_N[w], fm)
         wall_impulse_Ns[w] = wall_impulse_Ns[w] + fm * dt
+
+
+@wp.func
+def peak_over_people(ped_peak_N: wp.array2d(dtype=float), ped_contact_substeps: wp.array2d(dtype=wp.int32), w: int):
+    """(argmax person or -1, people in contact, max contact substeps) of world w.
+
+    A function, not inline: Warp's adjoint does not replay a dynamic loop of the same function, so values
+    carried out of it would read their initial values there; a function call's result is replayed."""
+    best = float(0.0)
+    bi = int(-1)
+    cnt = int(0)
+    sub = int(0)
+    for p in range(ped_peak_N.shape[1]):
+        f = ped_peak_N[w, p]
+        if f > 0.0:
+            cnt += 1
+        sub = wp.max(sub, ped_contact_substeps[w, p])
+        if f > best:
+            best = f
+            bi = p
+    return bi, cnt, sub
 
 
 @wp.kernel
@@ -244,26 +276,64 @@ def reduce_contacts_per_world(
 ):
     """One thread per world: the step's peak force over pedestrians and substeps, where and how many."""
     w = wp.tid()
-    best = float(0.0)
-    bi = int(-1)
-    cnt = int(0)
-    sub = int(0)
-    for p in range(ped_peak_N.shape[1]):
-        f = ped_peak_N[w, p]
-        if f > 0.0:
-            cnt += 1
-        sub = wp.max(sub, ped_contact_substeps[w, p])
-        if f > best:
-            best = f
-            bi = p
-    peak_force_N[w] = best
+    bi, cnt, sub = peak_over_people(ped_peak_N, ped_contact_substeps, w)
+    # the peak is read again at its argmax (the same value): this load gives the max its (sub)gradient
+    # under wp.Tape, which a value carried out of the loop would not get (see peak_over_people)
+    peak = float(0.0)
+    if bi >= 0:
+        peak = ped_peak_N[w, bi]
+    peak_force_N[w] = peak
     peak_ped[w] = bi
     num_peds_in_contact[w] = cnt
     contact_substeps_max[w] = sub
-    force_ratio[w] = best / pain_threshold_N
+    force_ratio[w] = peak / pain_threshold_N
     if bi >= 0:
         peak_region[w] = ped_peak_region[w, bi]
         peak_dir_robot[w] = ped_peak_dir_robot[w, bi]
     else:
         peak_region[w] = -1
         peak_dir_robot[w] = wp.vec2(0.0, 0.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# Differentiable peak (wp.Tape): a smooth maximum
+# --------------------------------------------------------------------------------------------------
+# The step's peak force is a max over pedestrians and substeps (``robot_person_contact`` keeps a running
+# max in place, ``reduce_contacts_per_world`` takes the argmax): piecewise, with a gradient only at the
+# argmax and none through the running max. For gradients over a horizon we keep every substep's force
+# (``ped_force_now_N`` of each substep in its own slice of a (K, N, P) array) and take the Boltzmann
+# (softmax-weighted) mean
+#     peak_T = sum f w / sum w,   w = exp((f - m) / T),     mean f <= peak_T <= max f,
+# with m the hard max (a constant shift that cancels; it only keeps exp from overflowing) and T [N] the
+# temperature: small T follows the hard max closely (peak_T -> max f as T -> 0), larger T spreads the
+# gradient over the near-peak contacts. Unlike log-sum-exp it reads 0 when nothing touches (log-sum-exp
+# would read T log(K P) there, 15 N for one control step of 48 people at T = 2 N).
+
+
+@wp.kernel
+def soft_peak_accumulate(
+    ped_force_N: wp.array3d(dtype=float),         # (K, N, P) per-substep force on each person
+    shift_N: wp.array(dtype=float),               # (N,) m: the hard max (constant, no gradient)
+    temperature_N: float,
+    weight_sum: wp.array(dtype=float),            # (N,) out: sum of w, zeroed by the caller
+    weighted_force_sum: wp.array(dtype=float),    # (N,) out: sum of f w, zeroed by the caller
+):
+    k, w, p = wp.tid()
+    f = ped_force_N[k, w, p]
+    e = wp.exp((f - shift_N[w]) / temperature_N)
+    wp.atomic_add(weight_sum, w, e)
+    wp.atomic_add(weighted_force_sum, w, f * e)
+
+
+@wp.kernel
+def soft_peak_finish(
+    weight_sum: wp.array(dtype=float),
+    weighted_force_sum: wp.array(dtype=float),
+    pain_threshold_N: float,
+    soft_peak_N: wp.array(dtype=float),           # (N,) out
+    soft_force_ratio: wp.array(dtype=float),      # (N,) out: soft peak / pain threshold
+):
+    w = wp.tid()
+    f = weighted_force_sum[w] / weight_sum[w]
+    soft_peak_N[w] = f
+    soft_force_ratio[w] = f / pain_threshold_N

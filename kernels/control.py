@@ -72,6 +72,7 @@ def robot_pd_drive(
     err = wrap_angle(cmd_yaw[w] - yaw)
     omega_d = wp.clamp(heading_kp / wp.max(heading_kd, 1.0e-3) * err, -max_yaw_rate, max_yaw_rate)
     alpha = wp.clamp(heading_kd * (omega_d - omega), -max_yaw_accel, max_yaw_accel)
-    f = body_f[rb]
-    body_f[rb] = f + wp.spatial_vector(wp.vec3(acc[0] * mass, acc[1] * mass, 0.0),
-                                       wp.vec3(0.0, 0.0, alpha * inertia_z))
+    # atomic_add, not body_f[rb] = body_f[rb] + ...: same sum, but an in-place read-modify-write has a
+    # wrong adjoint under wp.Tape (the store's adjoint does not clear the gradient the load then adds to)
+    wp.atomic_add(body_f, rb, wp.spatial_vector(wp.vec3(acc[0] * mass, acc[1] * mass, 0.0),
+                                                wp.vec3(0.0, 0.0, alpha * inertia_z)))

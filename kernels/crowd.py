@@ -75,8 +75,10 @@ def anisotropy(lam: float, e: wp.vec2, n_from_other: wp.vec2):
     return lam + (1.0 - lam) * 0.5 * (1.0 + cos_phi)
 
 
-@wp.kernel
-def social_force(
+@wp.func
+def social_force_uncapped(
+    w: int,
+    i: int,
     body_q: wp.array(dtype=wp.transform),
     body_qd: wp.array(dtype=wp.spatial_vector),
     ped_first_body: wp.array2d(dtype=wp.int32),
@@ -99,15 +101,15 @@ def social_force(
     A_robot: float,
     B_robot: float,
     lam: float,
-    max_force: float,
     yaw_kp: float,
     yaw_kd: float,
-    ped_drive: wp.array2d(dtype=wp.spatial_vector),  # out: wrench on the torso, applied every substep
 ):
-    w, i = wp.tid()
-    ped_drive[w, i] = wp.spatial_vector()
+    """Social-force wrench on pedestrian i of world w before the force cap (zero if the slot is inactive).
+
+    The cap is applied by the caller (``cap_planar_force``): in Warp's adjoint a value carried out of a
+    dynamic loop is not replayed inside the same function, but the result of a function call is."""
     if ped_active[w, i] == 0:
-        return
+        return wp.spatial_vector()
     bi = ped_first_body[w, i]
     Xi = body_q[bi]
     pi3 = wp.transform_get_translation(Xi)
@@ -172,9 +174,6 @@ def social_force(
         if d > 1.0e-6 and d < 4.0:
             n = dvec / d
             f = f + n * (A_robot * wp.exp((ped_radius + robot_radius - d) / B_robot) * anisotropy(lam, e, n))
-    fm = wp.length(f)
-    if fm > max_force:
-        f = f * (max_force / fm)
     # walkers turn to face the walking direction (matters for where the legs are); standing people keep
     # their facing: one pushed aside does not turn round to face where it is pushed (only damped yaw)
     yaw = yaw_of(wp.transform_get_rotation(Xi))
@@ -186,7 +185,126 @@ def social_force(
             heading = wp.atan2(e[1], e[0])
     omega = wp.spatial_bottom(body_qd[bi])[2]
     tz = yaw_kp * wrap_angle(heading - yaw) - yaw_kd * omega
-    ped_drive[w, i] = wp.spatial_vector(wp.vec3(f[0], f[1], 0.0), wp.vec3(0.0, 0.0, tz))
+    return wp.spatial_vector(wp.vec3(f[0], f[1], 0.0), wp.vec3(0.0, 0.0, tz))
+
+
+@wp.func
+def cap_planar_force(wrench: wp.spatial_vector, max_force: float):
+    """Limit the planar force of a wrench to ``max_force`` [N] (keeps its direction and the torque)."""
+    f = wp.vec2(wrench[0], wrench[1])
+    fm = wp.length(f)
+    if fm > max_force:
+        f = f * (max_force / fm)
+    return wp.spatial_vector(wp.vec3(f[0], f[1], 0.0), wp.spatial_bottom(wrench))
+
+
+@wp.func
+def social_force_wrench(
+    w: int,
+    i: int,
+    body_q: wp.array(dtype=wp.transform),
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    ped_first_body: wp.array2d(dtype=wp.int32),
+    ped_active: wp.array2d(dtype=wp.int32),
+    ped_flags: wp.array2d(dtype=wp.int32),
+    ped_goal: wp.array2d(dtype=wp.vec2),
+    ped_desired_speed: wp.array2d(dtype=float),
+    robot_body: wp.array(dtype=wp.int32),
+    box_pose: wp.array2d(dtype=wp.vec3),
+    box_half: wp.array2d(dtype=wp.vec3),
+    ped_mass: float,
+    ped_radius: float,
+    robot_radius: float,
+    tau: float,
+    A: float,
+    B: float,
+    k_body: float,
+    A_wall: float,
+    B_wall: float,
+    A_robot: float,
+    B_robot: float,
+    lam: float,
+    max_force: float,
+    yaw_kp: float,
+    yaw_kd: float,
+):
+    """Social-force wrench on pedestrian i of world w, planar force capped at ``max_force`` [N]."""
+    return cap_planar_force(social_force_uncapped(
+        w, i, body_q, body_qd, ped_first_body, ped_active, ped_flags, ped_goal, ped_desired_speed, robot_body,
+        box_pose, box_half, ped_mass, ped_radius, robot_radius, tau, A, B, k_body, A_wall, B_wall, A_robot,
+        B_robot, lam, yaw_kp, yaw_kd), max_force)
+
+
+@wp.kernel
+def social_force(
+    body_q: wp.array(dtype=wp.transform),
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    ped_first_body: wp.array2d(dtype=wp.int32),
+    ped_active: wp.array2d(dtype=wp.int32),
+    ped_flags: wp.array2d(dtype=wp.int32),
+    ped_goal: wp.array2d(dtype=wp.vec2),
+    ped_desired_speed: wp.array2d(dtype=float),
+    robot_body: wp.array(dtype=wp.int32),
+    box_pose: wp.array2d(dtype=wp.vec3),
+    box_half: wp.array2d(dtype=wp.vec3),
+    ped_mass: float,
+    ped_radius: float,
+    robot_radius: float,
+    tau: float,
+    A: float,
+    B: float,
+    k_body: float,
+    A_wall: float,
+    B_wall: float,
+    A_robot: float,
+    B_robot: float,
+    lam: float,
+    max_force: float,
+    yaw_kp: float,
+    yaw_kd: float,
+    ped_drive: wp.array2d(dtype=wp.spatial_vector),  # out: wrench on the torso, applied every substep
+):
+    w, i = wp.tid()
+    ped_drive[w, i] = social_force_wrench(
+        w, i, body_q, body_qd, ped_first_body, ped_active, ped_flags, ped_goal, ped_desired_speed, robot_body,
+        box_pose, box_half, ped_mass, ped_radius, robot_radius, tau, A, B, k_body, A_wall, B_wall, A_robot,
+        B_robot, lam, max_force, yaw_kp, yaw_kd)
+
+
+@wp.kernel
+def social_force_fit(
+    body_q: wp.array(dtype=wp.transform),
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    ped_first_body: wp.array2d(dtype=wp.int32),
+    ped_active: wp.array2d(dtype=wp.int32),
+    ped_flags: wp.array2d(dtype=wp.int32),
+    ped_goal: wp.array2d(dtype=wp.vec2),
+    ped_desired_speed: wp.array2d(dtype=float),
+    robot_body: wp.array(dtype=wp.int32),
+    box_pose: wp.array2d(dtype=wp.vec3),
+    box_half: wp.array2d(dtype=wp.vec3),
+    fit_params: wp.array(dtype=float),              # (3,) relaxation time tau [s], A [N], B [m]
+    ped_mass: float,
+    ped_radius: float,
+    robot_radius: float,
+    k_body: float,
+    A_wall: float,
+    B_wall: float,
+    A_robot: float,
+    B_robot: float,
+    lam: float,
+    max_force: float,
+    yaw_kp: float,
+    yaw_kd: float,
+    ped_drive: wp.array2d(dtype=wp.spatial_vector),
+):
+    """``social_force`` with tau, A and B read from an array, so that wp.Tape gives their gradients
+    (a kernel's scalar arguments get no adjoint); the same function computes the force."""
+    w, i = wp.tid()
+    ped_drive[w, i] = social_force_wrench(
+        w, i, body_q, body_qd, ped_first_body, ped_active, ped_flags, ped_goal, ped_desired_speed, robot_body,
+        box_pose, box_half, ped_mass, ped_radius, robot_radius, fit_params[0], fit_params[1], fit_params[2],
+        k_body, A_wall, B_wall, A_robot, B_robot, lam, max_force, yaw_kp, yaw_kd)
 
 
 @wp.kernel
@@ -197,8 +315,8 @@ def apply_ped_drive(
 ):
     """Hold the 100 Hz social-force wrench over the substeps of one physics step."""
     w, i = wp.tid()
-    b = ped_first_body[w, i]
-    body_f[b] = body_f[b] + ped_drive[w, i]
+    # atomic_add rather than an in-place body_f[b] = body_f[b] + ...: same sum, correct adjoint (wp.Tape)
+    wp.atomic_add(body_f, ped_first_body[w, i], ped_drive[w, i])
 
 
 @wp.func

@@ -42,7 +42,7 @@ def camera_pose(robot_xy: wp.vec2, robot_yaw: float, mount_pos: wp.vec3, mount_r
     return wp.transform(p, wp.mul(q_yaw, mount_rot))
 
 
-@wp.kernel(enable_backward=False)
+@wp.kernel
 def camera_transforms_kernel(
     body_q: wp.array(dtype=wp.transform),
     robot_body: wp.array(dtype=wp.int32),
@@ -100,7 +100,7 @@ def pinhole_rays_kernel(
     out_rays[py, px, 0, 1] = wp.normalize(d)
 
 
-@wp.kernel(enable_backward=False)
+@wp.kernel
 def world_rays_kernel(
     camera_tf: wp.array(dtype=wp.transformf),
     camera_rays: wp.array4d(dtype=wp.vec3f),
@@ -118,6 +118,164 @@ def world_rays_kernel(
     out_origin[i] = wp.transform_point(X, camera_rays[py, px, 0, 0])
     out_dir[i] = wp.normalize(wp.transform_vector(X, camera_rays[py, px, 0, 1]))
     out_world[i] = v / views_per_world
+
+
+# --------------------------------------------------------------------------------------------------
+# Differentiable ray casting (people, boxes, floor)
+# --------------------------------------------------------------------------------------------------
+# The renderer (Newton's SensorCamera / intersect_ray) walks a BVH in a while loop: fast, but not
+# differentiable. This caster tests every shape of a ray's world by brute force with closed-form hits, so
+# wp.Tape gives d(distance)/d(body poses, camera pose). The nearest hit is found (``nearest_hit``) and its
+# distance computed again outside the loops: Warp's adjoint does not replay a dynamic loop's carried values.
+# Non-differentiable (piecewise constant) parts: which shape is nearest, hit or miss, the range gate.
+
+RAY_HIT_PERSON = wp.constant(0)
+RAY_HIT_BOX = wp.constant(1)
+RAY_HIT_FLOOR = wp.constant(2)
+
+
+@wp.func
+def ray_capsule_distance(o: wp.vec3, d: wp.vec3, r: float, hh: float) -> float:
+    """Entry distance of the unit-direction ray o + t d (t >= 0) into a capsule along local z (half height
+    hh of the cylinder part, radius r), in its local frame; -1 on a miss or from inside."""
+    best = float(1.0e10)
+    a = d[0] * d[0] + d[1] * d[1]
+    if a > 1.0e-12:
+        b = o[0] * d[0] + o[1] * d[1]
+        c = o[0] * o[0] + o[1] * o[1] - r * r
+        disc = b * b - a * c
+        if disc >= 0.0:
+            t = (-b - wp.sqrt(disc)) / a
+            if t >= 0.0 and wp.abs(o[2] + t * d[2]) <= hh:
+                best = t
+    for k in range(2):
+        zc = hh
+        if k == 1:
+            zc = -hh
+        oc = o - wp.vec3(0.0, 0.0, zc)
+        b = wp.dot(oc, d)
+        c = wp.dot(oc, oc) - r * r
+        disc = b * b - c
+        if disc >= 0.0:
+            t = -b - wp.sqrt(disc)
+            zh = o[2] + t * d[2]
+            if t >= 0.0 and t < best and ((k == 0 and zh >= hh) or (k == 1 and zh <= -hh)):
+                best = t
+    if best < 1.0e9:
+        return best
+    return -1.0
+
+
+@wp.func
+def ray_box_distance(o: wp.vec3, d: wp.vec3, half: wp.vec3) -> float:
+    """Entry distance of the ray o + t d (t >= 0) into an axis-aligned box of half extents ``half`` centred at
+    the origin (slab method); -1 on a miss or from inside."""
+    t_near = float(-1.0e10)
+    t_far = float(1.0e10)
+    for i in range(3):
+        if wp.abs(d[i]) < 1.0e-9:
+            if o[i] < -half[i] or o[i] > half[i]:
+                return -1.0
+        else:
+            t1 = (-half[i] - o[i]) / d[i]
+            t2 = (half[i] - o[i]) / d[i]
+            t_near = wp.max(t_near, wp.min(t1, t2))
+            t_far = wp.min(t_far, wp.max(t1, t2))
+    if t_near > t_far or t_near < 0.0:
+        return -1.0
+    return t_near
+
+
+@wp.func
+def part_hit(body_q: wp.array(dtype=wp.transform), body: int, offset_z: float, o: wp.vec3, d: wp.vec3,
+             r: float, hh: float) -> float:
+    X = wp.transform_multiply(body_q[body], wp.transform(wp.vec3(0.0, 0.0, offset_z), wp.quat_identity()))
+    inv = wp.transform_inverse(X)
+    return ray_capsule_distance(wp.transform_point(inv, o), wp.transform_vector(inv, d), r, hh)
+
+
+@wp.func
+def box_hit(pose: wp.vec3, half: wp.vec3, o: wp.vec3, d: wp.vec3) -> float:
+    """Boxes stand on the floor (centre height = half height), rotated by pose[2] about z."""
+    X = wp.transform(wp.vec3(pose[0], pose[1], half[2]), wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), pose[2]))
+    inv = wp.transform_inverse(X)
+    return ray_box_distance(wp.transform_point(inv, o), wp.transform_vector(inv, d), half)
+
+
+@wp.func
+def nearest_hit(o: wp.vec3, d: wp.vec3, w: int, body_q: wp.array(dtype=wp.transform),
+                ped_first_body: wp.array2d(dtype=wp.int32), ped_active: wp.array2d(dtype=wp.int32),
+                part_half_height: wp.array(dtype=float), part_radius: wp.array(dtype=float),
+                part_offset_z: wp.array(dtype=float), box_pose: wp.array2d(dtype=wp.vec3),
+                box_half: wp.array2d(dtype=wp.vec3), floor: int):
+    """(kind, index) of the nearest shape the ray hits in world w: RAY_HIT_PERSON with index 3 p + part,
+    RAY_HIT_BOX with the box slot, RAY_HIT_FLOOR, or (-1, -1). A function: its result is replayed in the
+    adjoint, the loops' carried values would not be (see kernels.contact.peak_over_people)."""
+    best = float(1.0e10)
+    kind = int(-1)
+    index = int(-1)
+    for p in range(ped_first_body.shape[1]):
+        if ped_active[w, p] == 0:
+            continue
+        for part in range(3):
+            t = part_hit(body_q, ped_first_body[w, p] + part, part_offset_z[part], o, d, part_radius[part],
+                         part_half_height[part])
+            if t >= 0.0 and t < best:
+                best = t
+                kind = RAY_HIT_PERSON
+                index = p * 3 + part
+    for b in range(box_pose.shape[1]):
+        h = box_half[w, b]
+        if h[0] <= 0.0:
+            continue
+        t = box_hit(box_pose[w, b], h, o, d)
+        if t >= 0.0 and t < best:
+            best = t
+            kind = RAY_HIT_BOX
+            index = b
+    if floor != 0 and d[2] < -1.0e-9 and o[2] > 0.0:
+        t = -o[2] / d[2]
+        if t < best:
+            kind = RAY_HIT_FLOOR
+            index = 0
+    return kind, index
+
+
+@wp.kernel
+def cast_rays_kernel(
+    ray_origin: wp.array(dtype=wp.vec3),
+    ray_dir: wp.array(dtype=wp.vec3),               # unit directions
+    ray_world: wp.array(dtype=wp.int32),
+    body_q: wp.array(dtype=wp.transform),
+    ped_first_body: wp.array2d(dtype=wp.int32),     # (N, P) torso; legs at +1, +2
+    ped_active: wp.array2d(dtype=wp.int32),
+    part_half_height: wp.array(dtype=float),        # (3,) torso, leg, leg
+    part_radius: wp.array(dtype=float),
+    part_offset_z: wp.array(dtype=float),
+    box_pose: wp.array2d(dtype=wp.vec3),            # (N, B) cx, cy, yaw
+    box_half: wp.array2d(dtype=wp.vec3),            # (N, B); hx <= 0: empty slot
+    floor: int,                                     # 1: the plane z = 0 is seen too
+    out_dist: wp.array(dtype=float),                # distance along the ray [m]; -1 = miss
+):
+    """Differentiable ray cast against a world's pedestrian capsules, static boxes and the floor."""
+    i = wp.tid()
+    w = ray_world[i]
+    o = ray_origin[i]
+    d = ray_dir[i]
+    kind, index = nearest_hit(o, d, w, body_q, ped_first_body, ped_active, part_half_height, part_radius,
+                              part_offset_z, box_pose, box_half, floor)
+    # the nearest hit's distance once more, outside the loops, so that it has an adjoint
+    dist = float(-1.0)
+    if kind == RAY_HIT_PERSON:
+        p = index / 3
+        part = index - 3 * p
+        dist = part_hit(body_q, ped_first_body[w, p] + part, part_offset_z[part], o, d, part_radius[part],
+                        part_half_height[part])
+    elif kind == RAY_HIT_BOX:
+        dist = box_hit(box_pose[w, index], box_half[w, index], o, d)
+    elif kind == RAY_HIT_FLOOR:
+        dist = -o[2] / d[2]
+    out_dist[i] = dist
 
 
 # --------------------------------------------------------------------------------------------------
@@ -140,7 +298,7 @@ def gate_forward_depth_kernel(
     out_z[v, py, px] = z
 
 
-@wp.kernel(enable_backward=False)
+@wp.kernel
 def ray_distance_to_gated_z_kernel(
     ray_dist: wp.array(dtype=float),
     camera_rays: wp.array4d(dtype=wp.vec3f),
