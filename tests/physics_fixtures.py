@@ -20,6 +20,7 @@ from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
 from scenes_usd.layout import HallwayLayout
 from warpcrowd.config import (CrowdConfig, PedestrianBodyConfig, PhysicsConfig, RobotConfig, SceneConfig,
                               WarpCrowdConfig)
+from warpcrowd.calibrate import weidmann_speed_mps  # noqa: F401  (tests and benchmarks use F.weidmann_speed_mps)
 from warpcrowd.world import CrowdWorld
 
 DEV = "cpu"
@@ -223,16 +224,6 @@ def segment_distance(p1, q1, p2, q2, samples: int = 65) -> float:
 
 
 # ---------------------------------------------------------------------------------------------- crowd flow
-def weidmann_speed_mps(density_ppm2):
-    """Weidmann's fundamental diagram v(rho) = 1.34 (1 - exp(-1.913 (1/rho - 1/5.4))) [m/s].
-
-    Weidmann, U. (1993), "Transporttechnik der Fussgaenger", Schriftenreihe des IVT Nr. 90, ETH Zurich:
-    free speed 1.34 m/s, jam density 5.4 p/m^2, gamma = 1.913 p/m^2.
-    """
-    rho = np.asarray(density_ppm2, np.float64)
-    return 1.34 * (1.0 - np.exp(-1.913 * (1.0 / rho - 1.0 / 5.4)))
-
-
 def measure_fundamental_diagram(densities, width_m: float = 4.0, length_m: float = 12.0, warmup_s: float = 3.0,
                                 measure_s: float = 5.0, window_half_length_m: float = 3.0,
                                 ordered_lanes: bool = True, seed: int = 0, crowd: dict | None = None,

@@ -2,6 +2,7 @@
 
     python train/run.py --num_envs 200            # the paper: 5M steps, density 1.0, 10 Hz / 100 Hz x 4
     python train/run.py --num_envs 4 --device cpu --max_iterations 2 --max_pedestrians 8   # a CPU smoke run
+    python train/run.py --config benchmarks/results/calibration_cpu.json   # crowd from python -m warpcrowd.calibrate
 
 Success looks like: a progress bar with control steps/s and an ETA, TensorBoard logs under
 ``--log_dir`` (losses, Episode/success, Episode/goal_reached, Loss/aux, Perf/total_fps, ...),
@@ -18,13 +19,15 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import StrictParser, add_common_args, config_from_args, density_arg, run_main  # noqa: E402
+from warpcrowd.cli import (StrictParser, add_common_args, add_config_arg, config_from_args, density_arg,  # noqa: E402
+                           run_main)
 from warpcrowd.config import ConfigError  # noqa: E402
 
 
 def parse(argv=None):
     p = StrictParser(description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     add_common_args(p)
+    add_config_arg(p)
     p.add_argument("--max_steps", type=int, default=None, help="control steps over all worlds (default 5,000,000)")
     p.add_argument("--max_iterations", type=int, default=None, help="PPO iterations (overrides --max_steps)")
     p.add_argument("--density", type=density_arg, default=None, help="persons/m^2: a value or LOW:HIGH (default 1.0)")
@@ -54,7 +57,8 @@ def main(argv=None):
         cfg.train.num_steps_per_env = args.num_steps_per_env
     if args.save_interval is not None:
         cfg.train.save_interval = args.save_interval
-    cfg.train.mixed_precision = bool(args.mixed_precision)
+    if args.mixed_precision:                          # a flag only switches on (a --config file may too)
+        cfg.train.mixed_precision = True
     cfg.validate()
     if args.max_iterations is not None and args.max_iterations < 1:
         raise ConfigError(f"--max_iterations={args.max_iterations} is out of range; allowed >= 1")

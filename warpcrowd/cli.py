@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import os
 import sys
 
 from warpcrowd.config import ConfigError, CrowdConfig, PhysicsConfig, SceneConfig, WarpCrowdConfig
@@ -23,6 +24,7 @@ class StrictParser(argparse.ArgumentParser):
 
     def parse_args(self, args=None, namespace=None):
         ns, extra = self.parse_known_args(args, namespace)
+        ns._explicit = self.explicit_dests(sys.argv[1:] if args is None else args)
         if extra:
             known = [s for a in self._actions for s in a.option_strings]
             msgs = []
@@ -32,6 +34,16 @@ class StrictParser(argparse.ArgumentParser):
                 msgs.append(f"{e!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
             self.error("unrecognized arguments: " + ", ".join(msgs))
         return ns
+
+    def explicit_dests(self, argv) -> set[str]:
+        """Destinations of the flags given on the command line (not their defaults); no abbreviations exist."""
+        found = set()
+        for tok in argv:
+            if isinstance(tok, str) and tok.startswith("-"):
+                action = self._option_string_actions.get(tok.split("=")[0])
+                if action is not None:
+                    found.add(action.dest)
+        return found
 
 
 def density_arg(text: str) -> tuple[float, float]:
@@ -64,19 +76,56 @@ def add_common_args(p: argparse.ArgumentParser, num_envs_default: int = 200):
     return p
 
 
+def add_config_arg(p: argparse.ArgumentParser):
+    p.add_argument("--config", type=str, default=None,
+                   help="JSON config file (e.g. from python -m warpcrowd.calibrate); flags given here override it")
+    return p
+
+
+def load_config_file(path: str) -> WarpCrowdConfig:
+    """A ``WarpCrowdConfig`` from a JSON file: a (partial) nested config dict, keys as in ``to_dict()``;
+    a top-level ``"meta"`` entry (provenance, e.g. of a calibration) is ignored. Missing values keep defaults."""
+    import json
+
+    if not os.path.isfile(path):
+        raise ConfigError(f"--config {path!r}: no such file")
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"--config {path!r}: not a readable JSON file ({e})")
+    if not isinstance(data, dict):
+        raise ConfigError(f"--config {path!r}: expected a JSON object of config sections, got {type(data).__name__}")
+    data = {k: v for k, v in data.items() if k != "meta"}
+    try:
+        return WarpCrowdConfig.from_dict(data)
+    except TypeError as e:
+        raise ConfigError(f"--config {path!r}: {e}")
+
+
 def config_from_args(args, base: WarpCrowdConfig | None = None) -> WarpCrowdConfig:
-    """Apply the common flags to ``base`` (default config) and validate the result."""
+    """Apply the common flags to ``base`` (default config) and validate the result.
+
+    With ``--config FILE`` (``add_config_arg``) the file is the base and only the flags given on the command
+    line are applied over it; without it every common flag (given or default) is applied, as before.
+    """
+    path = getattr(args, "config", None)
+    if path is not None and base is None:
+        base = load_config_file(path)
+    explicit = getattr(args, "_explicit", None)
+
+    def given(dest):
+        return path is None or explicit is None or dest in explicit
+
     cfg = base or WarpCrowdConfig()
-    cfg.num_envs = args.num_envs
-    cfg.device = args.device
-    cfg.seed = args.seed
-    cfg.physics.physics_hz = args.physics_hz
-    cfg.physics.substeps = args.substeps
-    cfg.physics.xpbd_iterations = args.xpbd_iterations
-    cfg.crowd.max_pedestrians = args.max_pedestrians
-    cfg.scene.num_layouts = args.num_layouts
-    cfg.scene.layout_seed = args.layout_seed
-    cfg.scene.stage_dir = args.stage_dir
+    for dest, section, name in (("num_envs", None, "num_envs"), ("device", None, "device"), ("seed", None, "seed"),
+                                ("physics_hz", "physics", "physics_hz"), ("substeps", "physics", "substeps"),
+                                ("xpbd_iterations", "physics", "xpbd_iterations"),
+                                ("max_pedestrians", "crowd", "max_pedestrians"),
+                                ("num_layouts", "scene", "num_layouts"), ("layout_seed", "scene", "layout_seed"),
+                                ("stage_dir", "scene", "stage_dir")):
+        if given(dest):
+            setattr(cfg if section is None else getattr(cfg, section), name, getattr(args, dest))
     if args.scene:
         cfg.scene.stage_paths = list(args.scene)
     if getattr(args, "density", None) is not None:
