@@ -2,17 +2,21 @@
 
 One thread per world (only worlds whose mask is set do work), so a reset never leaves the device and
 never rebuilds the model: static box slots are rewritten in ``Model.shape_transform`` / ``shape_scale``,
-unused pedestrian slots are parked 50 m below the floor (their root joint's anchor is moved there), and
-active ones are placed on a jittered hexagonal lattice of free cells (0.45 m spacing, i.e. up to
+unused pedestrian slots are parked 50 m below the floor (their root joint's anchor is moved there) and
+switched off for the solver (bodies KINEMATIC, their three joints disabled: XPBD then skips them instead of
+integrating and solving bodies that nothing touches), and active ones are placed on a jittered hexagonal lattice of free cells (0.45 m spacing, i.e. up to
 5.7 persons/m^2 geometrically) drawn without replacement, away from the robot's start and goal.
 """
 
+import newton
 import warp as wp
 
 from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING, stream_goal
 from kernels.geometry import segment_param_2d
 
 PARK_DEPTH_M = wp.constant(-50.0)
+BODY_DYNAMIC = wp.constant(int(newton.BodyFlags.DYNAMIC))
+BODY_KINEMATIC = wp.constant(int(newton.BodyFlags.KINEMATIC))
 
 
 @wp.func
@@ -67,6 +71,8 @@ def reset_worlds(
     # outputs: model and state
     body_q: wp.array(dtype=wp.transform),
     body_qd: wp.array(dtype=wp.spatial_vector),
+    body_flags: wp.array(dtype=wp.int32),             # Model.body_flags: parked slots KINEMATIC
+    joint_enabled: wp.array(dtype=wp.bool),           # Model.joint_enabled: parked slots' joints off
     joint_X_p: wp.array(dtype=wp.transform),
     shape_transform: wp.array(dtype=wp.transform),
     shape_scale: wp.array(dtype=wp.vec3),
@@ -156,6 +162,8 @@ def reset_worlds(
             for part in range(3):
                 body_q[tb + part] = wp.transform(park, wp.quat_identity())
                 body_qd[tb + part] = wp.spatial_vector()
+                body_flags[tb + part] = BODY_KINEMATIC
+                joint_enabled[jr + part] = False          # root, left hip, right hip (built in that order)
             ped_active[w, p] = 0
             continue
         k = p + wp.randi(rng, 0, nfree - p)              # partial Fisher-Yates
@@ -204,6 +212,8 @@ def reset_worlds(
             body_q[tb + 1 + side] = wp.transform(wp.vec3(q[0], q[1], hip_height) + off, rot)
         for part in range(3):
             body_qd[tb + part] = wp.spatial_vector()
+            body_flags[tb + part] = BODY_DYNAMIC
+            joint_enabled[jr + part] = True
         ped_active[w, p] = 1
 
 

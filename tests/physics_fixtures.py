@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
+import newton
 import numpy as np
 import warp as wp
 
@@ -144,6 +145,7 @@ def place_pedestrian(world: CrowdWorld, w: int, p: int, xy, yaw: float = 0.0, go
     _set_rows(world.state_0.body_q, rows)
     _set_rows(world.state_0.body_qd, {b: np.zeros(6, np.float32) for b in rows})
     _set_rows(world.model.joint_X_p, {jr: np.r_[0.0, 0.0, pc.hip_height_m, 0.0, 0.0, 0.0, 1.0]})
+    _set_solver_active(world, tb, jr, True)
     flags = (int(FLAG_STANDING) if standing else 0) | (int(FLAG_INATTENTIVE) if inattentive else 0)
     _set_rows(world.ped_flags, {(w, p): flags})
     _set_rows(world.ped_active, {(w, p): 1})
@@ -155,6 +157,14 @@ def place_pedestrian(world: CrowdWorld, w: int, p: int, xy, yaw: float = 0.0, go
     _sync_states(world)
 
 
+def _set_solver_active(world: CrowdWorld, tb: int, jr: int, active: bool):
+    """As kernels.resets does: a parked slot's 3 bodies are KINEMATIC and its 3 joints disabled."""
+    flag = int(newton.BodyFlags.DYNAMIC if active else newton.BodyFlags.KINEMATIC)
+    _set_rows(world.model.body_flags, {tb + k: flag for k in range(3)})
+    _set_rows(world.model.joint_enabled, {jr + k: active for k in range(3)})
+    world.solver.notify_model_changed(newton.ModelFlags.BODY_PROPERTIES)
+
+
 def park_pedestrian(world: CrowdWorld, w: int, p: int):
     """Deactivate slot p of world w and move its bodies (and its root anchor) 50 m below the floor."""
     tb = int(world.ped_first_body.numpy()[w, p])
@@ -163,6 +173,7 @@ def park_pedestrian(world: CrowdWorld, w: int, p: int):
     _set_rows(world.state_0.body_q, {tb + k: park for k in range(3)})
     _set_rows(world.state_0.body_qd, {tb + k: np.zeros(6, np.float32) for k in range(3)})
     _set_rows(world.model.joint_X_p, {jr: np.r_[0.0, 0.0, -50.0, 0.0, 0.0, 0.0, 1.0]})
+    _set_solver_active(world, tb, jr, False)
     _set_rows(world.ped_active, {(w, p): 0})
     _sync_states(world)
 

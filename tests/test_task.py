@@ -152,3 +152,41 @@ def test_density_changes_at_reset_without_rebuild(env):
     act = env.world.ped_active.numpy().astype(bool)
     fb = env.world.ped_first_body.numpy()
     assert np.all(q[fb[~act], 2] < -40.0) and np.all(np.abs(q[fb[act], 2] - 0.9) < 1e-3)
+
+
+def test_parked_slots_are_switched_off_for_the_solver(env):
+    """Parked slots: bodies KINEMATIC, joints disabled, and they do not move; active slots: the reverse."""
+    import newton
+    import torch
+
+    w = env.world
+    env.reset_trials(np.zeros(4, np.int32), np.zeros(4, np.int32), np.arange(4, dtype=np.int32),
+                     np.array([0.0, 0.0, 1.0, 1.0]))                    # worlds 0, 1 empty; 2, 3 full
+    act = w.ped_active.numpy().astype(bool)
+    assert not act[:2].any() and act[2:].all()
+    bodies = w.ped_first_body.numpy()[..., None] + np.arange(3)        # (N, P, 3) torso, left leg, right leg
+    joints = w.ped_root_joint.numpy()[..., None] + np.arange(3)        # root, left hip, right hip
+    flags, enabled = w.model.body_flags.numpy(), w.model.joint_enabled.numpy()
+    assert np.all(flags[bodies[~act]] == int(newton.BodyFlags.KINEMATIC))
+    assert np.all(flags[bodies[act]] == int(newton.BodyFlags.DYNAMIC))
+    assert not enabled[joints[~act]].any() and enabled[joints[act]].all()
+    assert flags[w.robot_body.numpy()].tolist() == [int(newton.BodyFlags.DYNAMIC)] * 4
+    q0 = w.state_0.body_q.numpy()[bodies[~act]]
+    for _ in range(2):
+        env.step(torch.zeros((4, 3)))
+    assert np.array_equal(w.ped_active.numpy().astype(bool), act)       # no episode ended in two steps
+    assert np.array_equal(q0, w.state_0.body_q.numpy()[bodies[~act]])   # parked bodies stay exactly put
+    # a re-draw at a higher density turns slots back on: they fall under gravity and are held by their joints
+    env.reset_trials(np.zeros(4, np.int32), np.zeros(4, np.int32), np.arange(4, dtype=np.int32), np.full(4, 1.0))
+    act2 = w.ped_active.numpy().astype(bool)
+    assert (act2 & ~act).any()
+    flags = w.model.body_flags.numpy()
+    assert np.all(flags[bodies[act2]] == int(newton.BodyFlags.DYNAMIC))
+    torso = w.ped_first_body.numpy()
+    xy0 = w.state_0.body_q.numpy()[torso[:2], :2]
+    for _ in range(3):
+        env.step(torch.zeros((4, 3)))
+    q = w.state_0.body_q.numpy()
+    assert np.all(np.abs(q[torso[act2], 2] - env.cfg.pedestrian.hip_height_m) < 0.05)   # upright, held by the root
+    walked = np.linalg.norm(q[torso[:2], :2] - xy0, axis=-1)             # the slots of worlds 0, 1 were parked before
+    assert walked.max() > 0.1                                            # they move again (not frozen as kinematic)

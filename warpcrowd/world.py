@@ -322,7 +322,8 @@ class CrowdWorld:
             c.crowd.desired_speed_std_mps, c.crowd.desired_speed_min_mps, c.crowd.desired_speed_max_mps,
             int(c.crowd.bidirectional), self.perm_scratch,
         ], outputs=[
-            self.state_0.body_q, self.state_0.body_qd, self.model.joint_X_p, self.model.shape_transform,
+            self.state_0.body_q, self.state_0.body_qd, self.model.body_flags, self.model.joint_enabled,
+            self.model.joint_X_p, self.model.shape_transform,
             self.model.shape_scale, self.model.shape_collision_radius,
             self.world_layout, self.world_episode, self.world_density, self.world_num_peds,
             self.box_pose, self.box_half, self.ped_active, self.ped_flags, self.ped_goal, self.ped_desired_speed,
@@ -330,6 +331,8 @@ class CrowdWorld:
         ])
         wp.copy(self.state_1.body_q, self.state_0.body_q)
         wp.copy(self.state_1.body_qd, self.state_0.body_qd)
+        # body_flags changed (parked slots KINEMATIC): the solver's effective inverse masses follow (one kernel)
+        self.solver.notify_model_changed(newton.ModelFlags.BODY_PROPERTIES)
 
     def reset_all(self):
         self.reset(wp.full(self.num_worlds, 1, dtype=wp.int32, device=self.device))
