@@ -136,12 +136,25 @@ def time_train(env, iters):
 
     cfg = make_runner_cfg(env.cfg.train)
     runner = WarpCrowdRunner(env, cfg, log_dir=None, device=env.device)
+    times = []
+    original_log = runner.logger.log
+
+    def log(*a, **k):                                     # rsl-rl times the rollout and the update of each iteration
+        times.append((k["collect_time"], k["learn_time"]))
+        original_log(*a, **k)
+
+    runner.logger.log = log
     runner.learn(1)                                       # warm-up
     sync(env.device)
+    times.clear()
     t = time.perf_counter()
     runner.learn(iters)
     sync(env.device)
-    return iters * env.num_envs * cfg["num_steps_per_env"] / (time.perf_counter() - t)
+    steps_per_s = iters * env.num_envs * cfg["num_steps_per_env"] / (time.perf_counter() - t)
+    # rsl-rl's own clocks (no device sync at the boundary: queued rollout work can land in the update's share)
+    stages = {"rollout_ms_per_iteration": 1e3 * sum(c for c, _ in times) / max(len(times), 1),
+              "learner_ms_per_iteration": 1e3 * sum(lt for _, lt in times) / max(len(times), 1)}
+    return steps_per_s, stages
 
 
 def main(argv=None):
@@ -183,7 +196,7 @@ def main(argv=None):
         rec = {"mode": mode, "num_envs": n, "density": rho, "max_pedestrians": peds,
                "xpbd_iterations": iters, "build_s": round(build_s, 2)}
         if mode == "train":
-            rec["steps_per_s"] = time_train(env, args.train_iters)
+            rec["steps_per_s"], rec["stages_ms"] = time_train(env, args.train_iters)
         else:
             rec["steps_per_s"] = time_env(env, args.steps)
         if args.breakdown and mode == "sim_depth":
