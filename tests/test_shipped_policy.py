@@ -1,4 +1,5 @@
-"""The policy shipped in checkpoints/ loads safely on the CPU, acts, and its exports agree with it."""
+"""The policy shipped in checkpoints/ loads safely on the CPU, acts, its exports agree with it, and its CPU
+evaluation reproduces the committed table (first wave of trials)."""
 
 import os
 
@@ -33,3 +34,29 @@ def test_shipped_checkpoint_loads_weights_only_and_runs_on_cpu():
     np.testing.assert_allclose(onnx, policy(one).numpy(), atol=1e-4)
     jit = load_policy(os.path.join(SHIPPED, "policy.pt"), env)
     np.testing.assert_allclose(jit(one).numpy(), policy(one).numpy(), atol=1e-4)
+
+
+def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
+    """The first wave (45 trials at --num_envs 45) of the committed 360-trial evaluation, re-run on the CPU."""
+    import json
+    import subprocess
+    import sys
+
+    root = ROOT
+    out = tmp_path / "e45.json"
+    subprocess.run([sys.executable, "train/eval.py", "--checkpoint", os.path.join(SHIPPED, "model_49.pt"), "--trials", "45", "--num_envs", "45",
+                    "--device", "cpu", "--no_progress", "--out", str(out)], cwd=root, check=True,
+                   capture_output=True, timeout=1800)
+    ours = json.loads(out.read_text())["trials"]
+    with open(os.path.join(root, "benchmarks/results/eval/policy_h200_5m_cpu360.json")) as f:
+        committed = json.load(f)["trials"][:45]
+    assert [t["trial"] for t in ours] == [t["trial"] for t in committed]
+    for a, b in zip(ours, committed):
+        for k in ("layout", "episode", "rng_key", "num_pedestrians", "success", "reached_goal", "violation",
+                  "timeout", "contacts"):
+            assert a[k] == b[k], (a["trial"], k, a[k], b[k])
+        for k in ("time_to_goal_s", "peak_force_N", "impulse_Ns", "path_length_m"):
+            if b[k] is None:
+                assert a[k] is None, (a["trial"], k)
+            else:
+                assert abs(a[k] - b[k]) <= 1e-3 * max(1.0, abs(b[k])), (a["trial"], k, a[k], b[k])
