@@ -186,8 +186,13 @@ class CrowdWorld:
         self.robot_inertia_z = 0.5 * self.robot_mass * rc.radius_m**2
         self.ped_mass = pc.mass_kg
         self.solver = newton.solvers.SolverXPBD(model, iterations=cfg.physics.xpbd_iterations)
+        # Broad phase and contact buffer by measurement (benchmarks/broad_phase.py, results/broad_phase_cpu.json):
+        # SAP collides 2.2x faster than NxN here with identical contacts; the robot's contacts are our own kernel,
+        # so Newton only sees person-person and person-wall contacts: at most 62 over 16 worlds x 100 steps at
+        # 2.0 p/m^2 with 64 slots (mean 4.6). P + 16 per world keeps >= 16x headroom over that peak (overflow
+        # would be reported by Newton's verify_buffers) and is 7x smaller than the first guess of 8P + 64.
         self.pipe = newton.CollisionPipeline(model, broad_phase="sap",
-                                             rigid_contact_max=self.num_worlds * (8 * P + 64))
+                                             rigid_contact_max=self.num_worlds * (P + 16))
         self.contacts = self.pipe.contacts()
         self.state_0, self.state_1 = model.state(), model.state()
         self.control = model.control()
