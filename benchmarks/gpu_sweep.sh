@@ -18,16 +18,18 @@ step() {  # step NAME LIMIT_S command...
   tar -czf "$dest/sweep.tgz" -C $out .
 }
 T=benchmarks/throughput.py
+# compile every kernel module once on the fresh machine (a cold cache took > 90 s in the first sweep)
+step warmup     240 python $T --num_envs 64 --density 1.0 --modes sim_depth train --train_iters 1 --steps 3
 step train200   90 python $T --num_envs 200 --density 1.0 --modes sim_depth train --train_iters 5 --json $out/throughput_${tag}_200.json
+step scaling    240 python $T --num_envs 256 1024 4096 8192 --density 1.0 --modes sim sim_depth --json $out/throughput_${tag}_scaling.json
+step learner    150 python $T --num_envs 4096 --density 1.0 --modes train --learner fp32 bf16 compile --train_iters 3 --json $out/throughput_${tag}_learner.json
+step density    80 python $T --num_envs 4096 --density 0.0 1.6 --modes sim_depth --json $out/throughput_${tag}_density.json
+step iters      60 python $T --num_envs 4096 --density 1.0 --modes sim_depth --xpbd_iterations 2 --json $out/throughput_${tag}_iters2.json
 for n in 1024 4096; do
   step depth$n  50 python benchmarks/depth_fps.py --num_worlds $n --peds 30 --device cuda --backend sensor_camera --bvh_update rebuild refit --scenario moved --repeats 3 --json $out/depth_fps_${tag}_$n.json
 done
 step soak       120 python benchmarks/soak.py --device cuda --num_envs 4096 --steps 250 --json $out/soak_${tag}.json
-step scaling    150 python $T --num_envs 256 1024 4096 8192 --density 1.0 --modes sim sim_depth --json $out/throughput_${tag}_scaling.json
-step density    80 python $T --num_envs 4096 --density 0.0 1.6 --modes sim_depth --json $out/throughput_${tag}_density.json
-step peds_iters 100 python $T --num_envs 4096 --density 1.0 --modes sim_depth --max_pedestrians 16 32 64 --json $out/throughput_${tag}_peds.json
-step iters      60 python $T --num_envs 4096 --density 1.0 --modes sim_depth --xpbd_iterations 2 --json $out/throughput_${tag}_iters2.json
-step maxworlds  150 python $T --num_envs 16384 --density 1.0 --modes sim_depth --steps 10 --json $out/throughput_${tag}_16384.json
+step maxworlds  150 python $T --num_envs 16384 32768 --density 1.0 --modes sim_depth --steps 10 --json $out/throughput_${tag}_maxworlds.json
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > $out/card.csv
 tar -czf "$dest/sweep.tgz" -C $out .
 echo "total $(( $(date +%s) - start ))s"

@@ -130,11 +130,11 @@ def stage_breakdown(env, reps=3):
     return {k: v / reps for k, v in st.items()}
 
 
-def time_train(env, iters):
+def time_train(env, iters, torch_compile_mode=None):
     from warpcrowd.checkpoint import WarpCrowdRunner
     from warpcrowd.policy import make_runner_cfg
 
-    cfg = make_runner_cfg(env.cfg.train)
+    cfg = make_runner_cfg(env.cfg.train, torch_compile_mode=torch_compile_mode)
     runner = WarpCrowdRunner(env, cfg, log_dir=None, device=env.device)
     times = []
     original_log = runner.logger.log
@@ -169,6 +169,8 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=20, help="timed control steps per point")
     p.add_argument("--train_iters", type=int, default=3)
     p.add_argument("--breakdown", action="store_true", help="also measure the per-stage breakdown")
+    p.add_argument("--learner", nargs="+", default=["fp32"], choices=["fp32", "bf16", "compile", "bf16_compile"],
+                   help="train mode: learner variants (bf16 autocast, torch.compile 'default' mode)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
 
@@ -184,19 +186,23 @@ def main(argv=None):
     out = {"card": card, "driver": driver, "date": datetime.date.today().isoformat(),
            "command": "python " + " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:]),
            "versions": versions(), "device": device, "results": []}
-    points = [(n, rho, mode, peds, iters) for peds in args.max_pedestrians for iters in args.xpbd_iterations
-              for n in args.num_envs for rho in args.density for mode in args.modes]
-    for n, rho, mode, peds, iters in points:
+    points = [(n, rho, mode, peds, iters, lv) for peds in args.max_pedestrians for iters in args.xpbd_iterations
+              for n in args.num_envs for rho in args.density for mode in args.modes
+              for lv in (args.learner if mode == "train" else [None])]
+    for n, rho, mode, peds, iters, learner in points:
         if device.startswith("cuda"):
             torch.cuda.reset_peak_memory_stats()
         cfg = make_cfg(n, rho, device, peds, iters)
+        cfg.train.mixed_precision = learner in ("bf16", "bf16_compile")
         t0 = time.perf_counter()
         env = WarpCrowdEnv(cfg, render_depth=(mode != "sim"))
         build_s = time.perf_counter() - t0
         rec = {"mode": mode, "num_envs": n, "density": rho, "max_pedestrians": peds,
                "xpbd_iterations": iters, "build_s": round(build_s, 2)}
         if mode == "train":
-            rec["steps_per_s"], rec["stages_ms"] = time_train(env, args.train_iters)
+            rec["learner"] = learner
+            rec["steps_per_s"], rec["stages_ms"] = time_train(
+                env, args.train_iters, "default" if learner in ("compile", "bf16_compile") else None)
         else:
             rec["steps_per_s"] = time_env(env, args.steps)
         if args.breakdown and mode == "sim_depth":
