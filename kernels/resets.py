@@ -218,6 +218,49 @@ def reset_worlds(
 
 
 @wp.kernel
+def randomize_worlds(
+    reset_mask: wp.array(dtype=wp.int32),
+    seed: int,
+    reset_count: wp.array(dtype=wp.int32),           # already bumped by reset_worlds for this reset
+    forced_rng_key: wp.array(dtype=wp.int32),
+    robot_body: wp.array(dtype=wp.int32),
+    robot_mass0_kg: wp.array(dtype=float),           # nominal mass and inertia of each world's robot
+    robot_inertia0: wp.array(dtype=wp.mat33),
+    mass_scale_lo: float,
+    mass_scale_hi: float,
+    latency_prob: float,
+    # outputs
+    body_mass: wp.array(dtype=float),
+    body_inv_mass: wp.array(dtype=float),
+    body_inertia: wp.array(dtype=wp.mat33),
+    body_inv_inertia: wp.array(dtype=wp.mat33),
+    robot_mass_scale: wp.array(dtype=float),
+    action_latency_steps: wp.array(dtype=wp.int32),
+):
+    """Domain randomisation of the worlds being reset, from their own RNG stream (separate from the crowd's)."""
+    w = wp.tid()
+    if reset_mask[w] == 0:
+        return
+    key = w * 1000003 + reset_count[w] * 7919
+    if forced_rng_key[w] >= 0:
+        key = forced_rng_key[w]
+    rng = wp.rand_init(seed + 104729, key)
+    k = mass_scale_lo + (mass_scale_hi - mass_scale_lo) * wp.randf(rng)
+    rb = robot_body[w]
+    m = robot_mass0_kg[w] * k
+    body_mass[rb] = m
+    body_inv_mass[rb] = 1.0 / m
+    inertia = robot_inertia0[w] * k
+    body_inertia[rb] = inertia
+    body_inv_inertia[rb] = wp.inverse(inertia)
+    robot_mass_scale[w] = k
+    lat = int(0)
+    if wp.randf(rng) < latency_prob:
+        lat = 1
+    action_latency_steps[w] = lat
+
+
+@wp.kernel
 def detect_blowups(
     body_q: wp.array(dtype=wp.transform),
     body_qd: wp.array(dtype=wp.spatial_vector),

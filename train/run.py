@@ -36,6 +36,10 @@ def parse(argv=None):
     p.add_argument("--num_steps_per_env", type=int, default=None)
     p.add_argument("--save_interval", type=int, default=None, help="iterations between checkpoints (default 50)")
     p.add_argument("--mixed_precision", action="store_true", help="bf16 autocast in the learner")
+    p.add_argument("--robot_mass_scale", type=density_arg, default=None, metavar="LOW:HIGH",
+                   help="domain randomisation: robot mass x U(LOW, HIGH) per episode (default 1:1, off)")
+    p.add_argument("--action_latency_prob", type=float, default=None,
+                   help="domain randomisation: share of episodes whose actions act 0.1 s late (default 0)")
     p.add_argument("--no_export", action="store_true", help="skip the TorchScript/ONNX export at the end")
     p.add_argument("--distributed", action="store_true",
                    help="multi-GPU: launch with torchrun; each rank uses cuda:LOCAL_RANK, its own seed and hallways")
@@ -59,6 +63,10 @@ def main(argv=None):
         cfg.train.save_interval = args.save_interval
     if args.mixed_precision:                          # a flag only switches on (a --config file may too)
         cfg.train.mixed_precision = True
+    if args.robot_mass_scale is not None:
+        cfg.randomization.robot_mass_scale = tuple(args.robot_mass_scale)
+    if args.action_latency_prob is not None:
+        cfg.randomization.action_latency_prob = args.action_latency_prob
     cfg.validate()
     if args.max_iterations is not None and args.max_iterations < 1:
         raise ConfigError(f"--max_iterations={args.max_iterations} is out of range; allowed >= 1")

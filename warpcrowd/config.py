@@ -293,6 +293,28 @@ class RewardConfig(_Validated):
 
 
 @dataclass
+class RandomizationConfig(_Validated):
+    """Domain randomisation, drawn per world at every reset (all off by default; the paper has none)."""
+
+    robot_mass_scale: tuple[float, float] = (1.0, 1.0)   # robot body mass and inertia x U(lo, hi); the drive
+                                                         # keeps assuming the nominal mass (a model mismatch)
+    action_latency_prob: float = 0.0                     # share of episodes whose actions act one control
+                                                         # step (0.1 s) late
+
+    @property
+    def enabled(self) -> bool:
+        return tuple(self.robot_mass_scale) != (1.0, 1.0) or self.action_latency_prob > 0.0
+
+    def validate(self):
+        r = self.robot_mass_scale
+        if not (isinstance(r, (tuple, list)) and len(r) == 2):
+            raise ConfigError(f"randomization.robot_mass_scale={r!r} must be (low, high)")
+        _check("randomization.robot_mass_scale[0]", r[0], 0.25, 4.0)
+        _check("randomization.robot_mass_scale[1]", r[1], r[0], 4.0)
+        _check("randomization.action_latency_prob", self.action_latency_prob, 0.0, 1.0)
+
+
+@dataclass
 class TaskConfig(_Validated):
     goal_distance_m: float = 5.0          # goal placed this far ahead along the hallway (paper)
     goal_radius_m: float = 0.5
@@ -359,6 +381,7 @@ class WarpCrowdConfig(_Validated):
     reward: RewardConfig = field(default_factory=RewardConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
 
     def validate(self):
         _check("num_envs", self.num_envs, 1, 1 << 20, integer=True)
@@ -389,6 +412,8 @@ class WarpCrowdConfig(_Validated):
                     raise ConfigError(f"unknown keys {sorted(unknown)} in {k!r}; allowed {sorted(names)}")
                 if k == "crowd" and v.get("density_range_ppm2") is not None:
                     v = dict(v, density_range_ppm2=tuple(v["density_range_ppm2"]))
+                if k == "randomization" and isinstance(v.get("robot_mass_scale"), list):   # JSON has no tuples
+                    v = dict(v, robot_mass_scale=tuple(v["robot_mass_scale"]))
                 kwargs[k] = sub(**v)
             else:
                 kwargs[k] = v
@@ -397,4 +422,5 @@ class WarpCrowdConfig(_Validated):
 
 _SUBCONFIGS = {"scene": SceneConfig, "pedestrian": PedestrianBodyConfig, "crowd": CrowdConfig,
                "robot": RobotConfig, "camera": CameraConfig, "physics": PhysicsConfig,
-               "contact": ContactConfig, "reward": RewardConfig, "task": TaskConfig, "train": TrainConfig}
+               "contact": ContactConfig, "reward": RewardConfig, "task": TaskConfig, "train": TrainConfig,
+               "randomization": RandomizationConfig}

@@ -118,6 +118,7 @@ class WarpCrowdEnv(VecEnv):
         self.progress_m = torch.zeros(N, device=dev)
         self.prev_actions = torch.zeros((N, 3), device=dev)
         self.actions = torch.zeros((N, 3), device=dev)
+        self._pending_actions = torch.zeros((N, 3), device=dev)   # randomization.action_latency_prob
         self.ep = {k: torch.zeros(N, device=dev) for k in ("return", "peak_force_N", "contact_s", "impulse_Ns")}
         self._log_sum = {k: torch.zeros((), device=dev) for k in LOG_KEYS}
         self._log_cnt = {k: torch.zeros((), device=dev) for k in LOG_KEYS}
@@ -164,6 +165,7 @@ class WarpCrowdEnv(VecEnv):
         self.progress_m = torch.where(m, torch.zeros_like(self.progress_m), self.progress_m)
         self.episode_length_buf = torch.where(m, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
         self.prev_actions = torch.where(m[:, None], torch.zeros_like(self.prev_actions), self.prev_actions)
+        self._pending_actions = torch.where(m[:, None], torch.zeros_like(self._pending_actions), self._pending_actions)
         for v in self.ep.values():
             v.masked_fill_(m, 0.0)
 
@@ -215,6 +217,9 @@ class WarpCrowdEnv(VecEnv):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
         a = actions.detach().to(self.device, torch.float32).contiguous()
         w = self.world
+        if self.cfg.randomization.action_latency_prob > 0.0:   # worlds drawn late act on the previous command
+            late = wp.to_torch(w.action_latency_steps).bool()[:, None]
+            a, self._pending_actions = torch.where(late, self._pending_actions, a).contiguous(), a
         w.set_actions(wp.from_torch(a))
         w.simulate()
         self.actions = wp.to_torch(w.actions_clean).clone()

@@ -183,6 +183,11 @@ class CrowdWorld:
         self.body_world_start = wp.array(model.body_world_start.numpy()[: self.num_worlds + 1].astype(np.int32),
                                          dtype=wp.int32, device=dev)
         self.robot_mass = float(model.body_mass.numpy()[bws[0]])
+        # nominal robot mass / inertia per world, and the per-world draws of domain randomisation
+        self.robot_mass0_kg = wp.array(model.body_mass.numpy()[bws], dtype=float, device=dev)
+        self.robot_inertia0 = wp.array(model.body_inertia.numpy()[bws], dtype=wp.mat33, device=dev)
+        self.robot_mass_scale = wp.ones(self.num_worlds, dtype=float, device=dev)
+        self.action_latency_steps = wp.zeros(self.num_worlds, dtype=wp.int32, device=dev)
         self.robot_inertia_z = 0.5 * self.robot_mass * rc.radius_m**2
         self.ped_mass = pc.mass_kg
         self.solver = newton.solvers.SolverXPBD(model, iterations=cfg.physics.xpbd_iterations)
@@ -336,8 +341,18 @@ class CrowdWorld:
         ])
         wp.copy(self.state_1.body_q, self.state_0.body_q)
         wp.copy(self.state_1.body_qd, self.state_0.body_qd)
-        # body_flags changed (parked slots KINEMATIC): the solver's effective inverse masses follow (one kernel)
-        self.solver.notify_model_changed(newton.ModelFlags.BODY_PROPERTIES)
+        changed = newton.ModelFlags.BODY_PROPERTIES        # body_flags: parked slots KINEMATIC
+        dr = c.randomization
+        if dr.enabled:
+            lo, hi = dr.robot_mass_scale
+            wp.launch(kresets.randomize_worlds, dim=self.num_worlds, device=self.device, inputs=[
+                mask, c.seed, self.reset_count, self.forced_rng_key, self.robot_body, self.robot_mass0_kg,
+                self.robot_inertia0, float(lo), float(hi), float(dr.action_latency_prob),
+            ], outputs=[self.model.body_mass, self.model.body_inv_mass, self.model.body_inertia,
+                        self.model.body_inv_inertia, self.robot_mass_scale, self.action_latency_steps])
+            changed = changed | newton.ModelFlags.BODY_INERTIAL_PROPERTIES
+        # the solver's effective inverse masses follow the flags and masses (one kernel)
+        self.solver.notify_model_changed(changed)
 
     def reset_all(self):
         self.reset(wp.full(self.num_worlds, 1, dtype=wp.int32, device=self.device))

@@ -1,0 +1,97 @@
+"""Domain randomisation (config.randomization): robot mass and action latency, drawn per world at reset."""
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from warpcrowd.config import ConfigError, CrowdConfig, RandomizationConfig, SceneConfig, WarpCrowdConfig
+
+torch.set_num_threads(1)
+wp.config.log_level = wp.LOG_WARNING
+
+
+def make_env(**dr):
+    from warpcrowd.task import WarpCrowdEnv
+
+    cfg = WarpCrowdConfig(num_envs=4, device="cpu", scene=SceneConfig(num_layouts=2),
+                          crowd=CrowdConfig(max_pedestrians=2, density_ppm2=0.0),
+                          randomization=RandomizationConfig(**dr))
+    return WarpCrowdEnv(cfg)
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ConfigError, match=r"randomization.robot_mass_scale\[0\]"):
+        RandomizationConfig(robot_mass_scale=(0.1, 1.0))
+    with pytest.raises(ConfigError, match=r"randomization.robot_mass_scale\[1\]"):
+        RandomizationConfig(robot_mass_scale=(1.5, 1.0))
+    with pytest.raises(ConfigError, match="randomization.action_latency_prob"):
+        RandomizationConfig(action_latency_prob=1.5)
+    cfg = WarpCrowdConfig.from_dict({"randomization": {"robot_mass_scale": [0.8, 1.2]}})   # JSON lists
+    assert cfg.randomization.robot_mass_scale == (0.8, 1.2) and cfg.randomization.enabled
+    assert not RandomizationConfig().enabled
+
+
+def forward_speed_after(env, steps=3):
+    """Robot speed [m/s] along its heading after ``steps`` control steps of full-speed-ahead from rest."""
+    env.reset_trials(np.zeros(4, np.int32), np.arange(4, dtype=np.int32), np.arange(4, dtype=np.int32), np.zeros(4))
+    a = torch.zeros((4, 3))
+    a[:, 0] = 1.0                                    # speed +1 = max speed, heading and camera straight ahead
+    for _ in range(steps):
+        env.step(a)
+    _, vel = env.robot_pose()
+    return torch.linalg.norm(vel[:, :2], dim=1).numpy()
+
+
+def test_heavier_robot_accelerates_as_its_drive_saturates():
+    """The drive saturates at nominal mass x max accel: a robot 2x as heavy gains speed half as fast."""
+    nominal = make_env()
+    heavy = make_env(robot_mass_scale=(2.0, 2.0))
+    m0 = nominal.world.robot_mass0_kg.numpy()
+    rb = heavy.world.robot_body.numpy()
+    np.testing.assert_allclose(heavy.world.model.body_mass.numpy()[rb], 2.0 * m0, rtol=1e-6)
+    np.testing.assert_allclose(heavy.world.model.body_inv_mass.numpy()[rb], 0.5 / m0, rtol=1e-6)
+    np.testing.assert_allclose(nominal.world.model.body_mass.numpy()[rb], m0, rtol=0)
+    v0 = forward_speed_after(nominal, 3)             # 0.3 s at 1.5 m/s^2: ~0.45 m/s, below the 1.2 m/s cap
+    v2 = forward_speed_after(heavy, 3)
+    assert np.all(v0 > 0.3) and np.all(v0 < 1.0)
+    np.testing.assert_allclose(v2 / v0, 0.5, atol=0.08)
+
+
+def test_mass_scale_is_drawn_per_world_in_range_and_redrawn_at_reset():
+    env = make_env(robot_mass_scale=(0.8, 1.25))
+    k1 = env.world.robot_mass_scale.numpy().copy()
+    assert np.all((k1 >= 0.8) & (k1 <= 1.25)) and len(set(np.round(k1, 6))) == 4
+    env._reset_worlds(torch.tensor([1, 0, 0, 0], dtype=torch.int32))
+    k2 = env.world.robot_mass_scale.numpy()
+    assert k2[0] != k1[0] and np.array_equal(k2[1:], k1[1:])
+
+
+def test_action_latency_applies_the_previous_command():
+    late = make_env(action_latency_prob=1.0)
+    assert late.world.action_latency_steps.numpy().tolist() == [1, 1, 1, 1]
+    g = torch.Generator().manual_seed(0)
+    cmds = [torch.rand((4, 3), generator=g) * 2 - 1 for _ in range(3)]
+    late.step(cmds[0])
+    assert torch.equal(late.actions, torch.zeros((4, 3)))           # nothing pending after a reset
+    late.step(cmds[1])
+    torch.testing.assert_close(late.actions, cmds[0])
+    late.step(cmds[2])
+    torch.testing.assert_close(late.actions, cmds[1])
+    on_time = make_env()
+    on_time.step(cmds[0])
+    torch.testing.assert_close(on_time.actions, cmds[0])
+
+
+def test_run_cli_sets_and_checks_randomization():
+    import importlib.util
+    import os
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = importlib.util.spec_from_file_location("run_cli", os.path.join(root, "train", "run.py"))
+    run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run)
+    with pytest.raises(ConfigError, match="randomization.action_latency_prob"):
+        run.main(["--device", "cpu", "--num_envs", "2", "--action_latency_prob", "2.0"])
+    with pytest.raises(ConfigError, match=r"randomization.robot_mass_scale\[0\]"):
+        run.main(["--device", "cpu", "--num_envs", "2", "--robot_mass_scale", "0.1:1.0"])
