@@ -38,7 +38,7 @@ def main(argv=None):
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING
-    from benchmarks.throughput import card_info, versions
+    from benchmarks.throughput import card_info, versions, write_json
     from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
     from warpcrowd.task import WarpCrowdEnv
 
@@ -77,9 +77,7 @@ def main(argv=None):
     out["same_contact_counts"] = same
     print(json.dumps(out["results"]), "buffer", buffer, "same counts:", same)
     if args.json:
-        with open(args.json + ".tmp", "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(args.json + ".tmp", args.json)
+        write_json(args.json, out)
     return out
 
 

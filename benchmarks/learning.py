@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import sys
 import tempfile
@@ -58,6 +57,7 @@ def main(argv=None):
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING
+    from benchmarks.throughput import write_json
     from warpcrowd.checkpoint import WarpCrowdRunner
     from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
     from warpcrowd.policy import make_runner_cfg
@@ -85,9 +85,7 @@ def main(argv=None):
            "iterations": args.iterations, "control_steps": args.iterations * args.num_envs * cfg.train.num_steps_per_env,
            "train_wall_s": round(train_s, 1), "random": rand, "trained": trained}
     if args.json:
-        with open(args.json + ".tmp", "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(args.json + ".tmp", args.json)
+        write_json(args.json, out)
     return out
 
 

@@ -55,6 +55,7 @@ def main(argv=None):
     from tqdm import tqdm
 
     wp.config.log_level = wp.LOG_WARNING
+    from benchmarks.throughput import card_info, write_json
     from warpcrowd.config import CrowdConfig, WarpCrowdConfig
     from warpcrowd.task import WarpCrowdEnv
 
@@ -121,16 +122,13 @@ def main(argv=None):
     out = {"date": datetime.date.today().isoformat(), "command": "python " + " ".join(sys.argv), "device": dev,
            "num_envs": N, "steps": args.steps, "control_steps": N * args.steps, "density_range": args.density,
            "wall_s": round(wall, 1), "violations": counts, "health": health, "memory": mem}
-    if dev.startswith("cuda"):
-        out["card"] = torch.cuda.get_device_name(0)
+    out["card"] = card_info()[0]
     print(json.dumps({k: out[k] for k in ("control_steps", "violations", "health", "wall_s")}))
     if len(mem) >= 3:
         growth = mem[-1]["host_rss_mb"] - mem[1]["host_rss_mb"]
         print(f"host RSS growth after warm-up: {growth:+.1f} MB")
     if args.json:
-        with open(args.json + ".tmp", "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(args.json + ".tmp", args.json)
+        write_json(args.json, out)
     return out
 
 

@@ -25,6 +25,15 @@ def quat_yaw(yaw: float):
 
 
 @wp.func
+def world_rng_key(w: int, reset_count: int, forced_key: int):
+    """RNG key of world w's reset number ``reset_count``; evaluation pins it (``forced_key`` >= 0) so a trial's
+    draw does not depend on the slot it runs in."""
+    if forced_key >= 0:
+        return forced_key
+    return w * 1000003 + reset_count * 7919
+
+
+@wp.func
 def seg_dist(p: wp.vec2, a: wp.vec2, b: wp.vec2):
     return wp.length(p - (a + (b - a) * segment_param_2d(p, a, b)))
 
@@ -98,10 +107,7 @@ def reset_worlds(
         return
     cnt = reset_count[w] + 1
     reset_count[w] = cnt
-    key = w * 1000003 + cnt * 7919
-    if forced_rng_key[w] >= 0:
-        key = forced_rng_key[w]                       # evaluation: a trial's draw is independent of its slot
-    rng = wp.rand_init(seed, key)
+    rng = wp.rand_init(seed, world_rng_key(w, cnt, forced_rng_key[w]))
     L = layout_free_area.shape[0]
     lay = forced_layout[w]
     if lay < 0:
@@ -241,10 +247,7 @@ def randomize_worlds(
     w = wp.tid()
     if reset_mask[w] == 0:
         return
-    key = w * 1000003 + reset_count[w] * 7919
-    if forced_rng_key[w] >= 0:
-        key = forced_rng_key[w]
-    rng = wp.rand_init(seed + 104729, key)
+    rng = wp.rand_init(seed + 104729, world_rng_key(w, reset_count[w], forced_rng_key[w]))   # its own stream
     k = mass_scale_lo + (mass_scale_hi - mass_scale_lo) * wp.randf(rng)
     rb = robot_body[w]
     m = robot_mass0_kg[w] * k
