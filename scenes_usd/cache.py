@@ -33,7 +33,7 @@ def write_cache(stage_path, layout: HallwayLayout) -> None:
             "resolution_m": np.array(layout.resolution_m), "seed": np.array(layout.seed)}
     for i, r in enumerate(layout.routes):
         data[f"route_{i}"] = r
-    tmp = cache_path(stage_path) + ".tmp.npz"
+    tmp = f"{cache_path(stage_path)}.{os.getpid()}.tmp.npz"   # per process: concurrent runs share the folder
     np.savez(tmp, **data)
     os.replace(tmp, cache_path(stage_path))
 

@@ -41,9 +41,11 @@ SMALL = ["--device", "cpu", "--num_envs", "4", "--max_pedestrians", "8", "--num_
 RECORD_KEYS = ("density", "seed", "trial", "layout", "success", "reached_goal", "time_to_goal_s", "peak_force_N",
                "contacts", "time_in_contact_s", "impulse_Ns", "path_length_m", "min_distance_m", "failure_cause",
                "contact", "p95_force_N", "region_force_ratio", "max_simultaneous_contacts", "freezing_rate",
-               "path_length_ratio", "intrusion_time_s", "jerk_rms_mps3")
+               "path_length_ratio", "intrusion_time_s", "jerk_rms_mps3", "violation_initiator", "robot_approach_mps",
+               "person_approach_mps", "robot_speed_at_violation_mps")
 SUMMARY_KEYS = ("success", "time_mean_s", "time_std_s", "goal_rate", "n", "contact_rate", "failure_causes",
-                "freezing_rate_mean", "p95_force_mean_N", "region_force_ratio_max", "jerk_rms_mean_mps3")
+                "freezing_rate_mean", "p95_force_mean_N", "region_force_ratio_max", "jerk_rms_mean_mps3",
+                "violation_initiator", "robot_speed_at_violation_mean_mps")
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -333,6 +335,25 @@ def test_failure_attribution_on_constructed_inputs(rig_geom):
     assert ev.classify_failure(False, False) == "sensing" and ev.classify_failure(True, False) == "other"
 
 
+def test_contact_approach_names_who_closed_the_gap():
+    dt = 0.1
+    # the robot drives at 0.6 m/s into a person standing 0.5 m ahead: 0.6 vs 0
+    a = ev.contact_approach((0.0, 0.0), (0.6, 0.0), (0.5, 0.0), (0.5, 0.0), dt)
+    assert a["initiator"] == "robot" and a["robot_approach_mps"] == pytest.approx(0.6)
+    assert a["person_approach_mps"] == 0.0 and a["robot_speed_mps"] == pytest.approx(0.6)
+    # a person walks at 1.3 m/s into a standing robot from behind-left (45 deg): only its speed along n counts
+    c, s2 = math.cos(math.radians(135)), math.sin(math.radians(135))
+    p1 = np.array([0.5 * c, 0.5 * s2])
+    p0 = p1 - dt * 1.3 * np.array([0.0, -1.0])        # one step earlier: moving at 1.3 m/s in -y
+    b = ev.contact_approach((0.0, 0.0), (0.0, 0.0), p0, p1, dt)
+    assert b["initiator"] == "person" and b["robot_approach_mps"] == 0.0
+    assert b["person_approach_mps"] == pytest.approx(1.3 * s2, rel=1e-9)       # -v_p . n = 1.3 sin(135 deg)
+    # both: the robot backs away at 0.3 m/s while the person closes at 1.0 m/s
+    c2 = ev.contact_approach((0.0, 0.0), (-0.3, 0.0), (0.6, 0.0), (0.5, 0.0), dt)
+    assert c2["initiator"] == "person" and c2["robot_approach_mps"] == 0.0
+    assert c2["person_approach_mps"] == pytest.approx(1.0)
+
+
 def test_summary_bins_and_std():
     def rec(d, ok, t):
         return {"density": d, "bin": ev.density_bin(d), "success": ok, "reached_goal": t is not None,
@@ -341,13 +362,16 @@ def test_summary_bins_and_std():
                 "time_in_contact_s": 0.0, "peak_force_N": 10.0 if ok else 200.0, "p95_force_N": None if ok else 150.0,
                 "impulse_Ns": 0.0, "max_simultaneous_contacts": 0, "freezing_rate": 0.0, "path_length_ratio": 1.0,
                 "min_distance_m": 0.5, "intrusion_time_s": 0.0, "jerk_rms_mps3": 1.0, "num_pedestrians": 3,
-                "density_effective_ppm2": d, "region_force_ratio": {n: 0.0 for n in ev.REGION_NAMES}}
+                "density_effective_ppm2": d, "region_force_ratio": {n: 0.0 for n in ev.REGION_NAMES},
+                "violation_initiator": None if ok else "person", "robot_speed_at_violation_mps": None if ok else 0.2}
 
     s = ev.summarize_all([rec(0.2, True, 10.0), rec(0.4, True, 12.0), rec(1.0, False, None), rec(1.6, True, None)])
     lo = s["bins"]["<1.0"]
     assert lo["n"] == 2 and lo["success"] == 1.0 and lo["time_mean_s"] == 11.0
     assert lo["time_std_s"] == pytest.approx(math.sqrt(2.0))              # sample std (ddof = 1)
     assert s["bins"]["=1.0"]["success"] == 0.0 and s["bins"]["=1.0"]["failure_causes"]["other"] == 1
+    assert s["bins"]["=1.0"]["violation_initiator"] == {"robot": 0, "person": 1}
+    assert s["bins"]["=1.0"]["robot_speed_at_violation_mean_mps"] == pytest.approx(0.2)
     assert s["bins"][">1.0"]["goal_rate"] == 0.0 and s["bins"][">1.0"]["time_mean_s"] is None
     assert set(s["levels"]) == {"0.2", "0.4", "1.0", "1.6"}
     assert "96 %" in ev.format_table(s)

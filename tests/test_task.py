@@ -126,6 +126,27 @@ def test_cli_typo_and_bad_values_exit_2(capsys):
         main(["--substeps", "0", "--device", "cpu"])
 
 
+def test_run_set_overrides_reach_the_config_and_are_checked():
+    from train.run import parse
+    from warpcrowd.cli import apply_overrides, config_from_args
+
+    args = parse(["--device", "cpu", "--set", "reward.violation=-30", "--set", "train.gamma=0.995"])
+    cfg = config_from_args(args)
+    apply_overrides(cfg, args.set)
+    assert (cfg.reward.violation, cfg.train.gamma) == (-30.0, 0.995)
+    assert isinstance(cfg.reward.violation, float)
+    from train.run import main
+
+    with pytest.raises(ConfigError, match="unknown key 'violaton'"):
+        main(["--device", "cpu", "--set", "reward.violaton=-30"])
+    with pytest.raises(ConfigError, match=r"reward.violation=30.0 is out of range; allowed \[-10000.0, 0.0\]"):
+        main(["--device", "cpu", "--set", "reward.violation=30"])      # a penalty with the wrong sign
+    with pytest.raises(ConfigError, match="reward.goal"):
+        main(["--device", "cpu", "--set", "reward.goal=-1"])
+    with pytest.raises(ConfigError, match="expected KEY=VALUE"):
+        main(["--device", "cpu", "--set", "reward.goal"])
+
+
 def test_config_errors_name_the_field():
     with pytest.raises(ConfigError, match="crowd.density_ppm2"):
         CrowdConfig(density_ppm2=-1.0)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import hashlib
-import json
 import os
 import shlex
 import subprocess
@@ -30,7 +29,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import StrictParser, add_common_args, config_from_args, run_main  # noqa: E402
+from warpcrowd.cli import (StrictParser, add_common_args, add_set_arg, apply_overrides, config_from_args,  # noqa: E402
+                           run_main)
 from warpcrowd.config import ConfigError, WarpCrowdConfig  # noqa: E402
 
 EVAL_LAYOUT_SEED = 1          # held-out hallways (training generates its set with layout seed 0)
@@ -49,42 +49,12 @@ def parse(argv=None):
     p.add_argument("--out", type=str, default=None, help="write results JSON here")
     p.add_argument("--plots", type=str, default=None, help="write PNG plots into this folder")
     p.add_argument("--episode_length_s", type=float, default=None, help="time limit per trial [s] (default 30)")
-    p.add_argument("--set", type=str, action="append", default=[], metavar="KEY=VALUE",
-                   help="config override, e.g. --set task.goal_distance_m=4 (repeatable; values as JSON)")
+    add_set_arg(p, example="task.goal_distance_m=4")
     p.add_argument("--example_trial", type=int, default=None,
                    help="trial whose trajectories go into the JSON and the trajectory plot "
                         "(default: the first trial at 1.0 p/m^2)")
     p.add_argument("--no_progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
-
-
-def apply_overrides(cfg: WarpCrowdConfig, items: list[str]) -> None:
-    """``section.field=value`` (value parsed as JSON, else a string) onto the config tree, then validated."""
-    import dataclasses
-
-    for item in items:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. task.episode_length_s=10")
-        key, text = item.split("=", 1)
-        parts = key.strip().split(".")
-        obj = cfg
-        for name in parts[:-1]:
-            if not dataclasses.is_dataclass(obj) or not hasattr(obj, name):
-                raise ConfigError(f"--set {item!r}: unknown config section {name!r}")
-            obj = getattr(obj, name)
-        leaf = parts[-1]
-        names = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else set()
-        if leaf not in names:
-            raise ConfigError(f"--set {item!r}: unknown key {leaf!r}; allowed {sorted(names)}")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        old = getattr(obj, leaf)
-        if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        setattr(obj, leaf, value)
-    cfg.validate()
 
 
 def _checkpoint_cfg(path: str) -> WarpCrowdConfig | None:

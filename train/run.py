@@ -19,8 +19,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import (StrictParser, add_common_args, add_config_arg, config_from_args, density_arg,  # noqa: E402
-                           run_main)
+from warpcrowd.cli import (StrictParser, add_common_args, add_config_arg, add_set_arg, apply_overrides,  # noqa: E402
+                           config_from_args, density_arg, run_main)
 from warpcrowd.config import ConfigError  # noqa: E402
 
 
@@ -28,6 +28,7 @@ def parse(argv=None):
     p = StrictParser(description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     add_common_args(p)
     add_config_arg(p)
+    add_set_arg(p, example="reward.violation=-30")
     p.add_argument("--max_steps", type=int, default=None, help="control steps over all worlds (default 5,000,000)")
     p.add_argument("--max_iterations", type=int, default=None, help="PPO iterations (overrides --max_steps)")
     p.add_argument("--density", type=density_arg, default=None, help="persons/m^2: a value or LOW:HIGH (default 1.0)")
@@ -67,7 +68,7 @@ def main(argv=None):
         cfg.randomization.robot_mass_scale = tuple(args.robot_mass_scale)
     if args.action_latency_prob is not None:
         cfg.randomization.action_latency_prob = args.action_latency_prob
-    cfg.validate()
+    apply_overrides(cfg, args.set)                    # validates
     if args.max_iterations is not None and args.max_iterations < 1:
         raise ConfigError(f"--max_iterations={args.max_iterations} is out of range; allowed >= 1")
     if args.resume is not None and not os.path.isfile(args.resume):

@@ -8,7 +8,9 @@ closest valid spelling suggested.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import difflib
+import json
 import os
 import sys
 
@@ -80,6 +82,39 @@ def add_config_arg(p: argparse.ArgumentParser):
     p.add_argument("--config", type=str, default=None,
                    help="JSON config file (e.g. from python -m warpcrowd.calibrate); flags given here override it")
     return p
+
+
+def add_set_arg(p: argparse.ArgumentParser, example: str):
+    p.add_argument("--set", type=str, action="append", default=[], metavar="KEY=VALUE",
+                   help=f"config override, e.g. --set {example} (repeatable; values as JSON; applied last)")
+    return p
+
+
+def apply_overrides(cfg: WarpCrowdConfig, items: list[str]) -> None:
+    """``section.field=value`` (value parsed as JSON, else a string) onto the config tree, then validated."""
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. task.episode_length_s=10")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        obj = cfg
+        for name in parts[:-1]:
+            if not dataclasses.is_dataclass(obj) or not hasattr(obj, name):
+                raise ConfigError(f"--set {item!r}: unknown config section {name!r}")
+            obj = getattr(obj, name)
+        leaf = parts[-1]
+        names = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else set()
+        if leaf not in names:
+            raise ConfigError(f"--set {item!r}: unknown key {leaf!r}; allowed {sorted(names)}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        old = getattr(obj, leaf)
+        if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        setattr(obj, leaf, value)
+    cfg.validate()
 
 
 def load_config_file(path: str) -> WarpCrowdConfig:

@@ -288,8 +288,11 @@ class RewardConfig(_Validated):
     action_rate: float = -0.01            # smoothness: squared change of normalised actions (0 = off)
 
     def validate(self):
-        for f in dataclasses.fields(self):
-            _check(f"reward.{f.name}", getattr(self, f.name), -1e4, 1e4)
+        # rewards are >= 0 and penalties <= 0: a flipped sign would train the opposite behaviour silently
+        for name in ("progress", "goal"):
+            _check(f"reward.{name}", getattr(self, name), 0.0, 1e4)
+        for name in ("path_deviation", "disturbance", "violation", "time", "action_rate"):
+            _check(f"reward.{name}", getattr(self, name), -1e4, 0.0)
 
 
 @dataclass

@@ -22,7 +22,9 @@ accumulated on the device in torch; the host sees one small copy per wave.
 Metrics (precise definitions, units: docs/metrics.md) per trial: success, reached_goal, time_to_goal_s,
 peak_force_N, p95_force_N, contacts, contact, time_in_contact_s, impulse_Ns, region_force_ratio,
 max_simultaneous_contacts, freezing_rate, path_length_m, path_length_ratio, min_distance_m,
-intrusion_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s.
+intrusion_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s, and for violations
+violation_initiator, robot_approach_mps, person_approach_mps, robot_speed_at_violation_mps
+(:func:`contact_approach`).
 
 Failure attribution for trials with a violation (:func:`classify_failure`): ``sensing`` when the body part
 that took the violating force had no sample point inside any camera's frustum at the control step before
@@ -356,6 +358,29 @@ def attribute_failure(*, region: int, ped_q_before: np.ndarray, ped_q_at: np.nda
             "part_seen": seen, "stop_or_reversal": stop}
 
 
+def contact_approach(robot_xy, robot_vel, ped_xy_prev, ped_xy, dt: float) -> dict:
+    """Who closed the gap just before a violation: the robot's and the person's speed toward each other.
+
+    ``robot_xy`` / ``ped_xy``: the robot's and the hit person's torso position (x, y) at the control step
+    before the violation; ``ped_xy_prev`` the torso one step earlier (``dt`` seconds); ``robot_vel`` the
+    robot's velocity at the step before. With ``n`` the unit vector from the robot to the person, the robot
+    approaches at ``max(v_r . n, 0)`` and the person at ``max(-v_p . n, 0)``, ``v_p`` the person's finite-
+    difference velocity; the ``initiator`` is whichever approached faster ("robot" on a tie). A person
+    walking into a standing robot is "person": a controller can avoid it only by seeing it coming and
+    moving away. Returns ``{"robot_approach_mps", "person_approach_mps", "robot_speed_mps", "initiator"}``.
+    """
+    r = np.asarray(robot_xy, np.float64)[:2]
+    p1 = np.asarray(ped_xy, np.float64)[:2]
+    p0 = np.asarray(ped_xy_prev, np.float64)[:2]
+    vr = np.asarray(robot_vel, np.float64)[:2]
+    d = p1 - r
+    n = d / max(float(np.linalg.norm(d)), 1e-9)
+    vp = (p1 - p0) / dt
+    robot, person = max(float(vr @ n), 0.0), max(float(-(vp @ n)), 0.0)
+    return {"robot_approach_mps": robot, "person_approach_mps": person, "robot_speed_mps": float(np.linalg.norm(vr)),
+            "initiator": "robot" if robot >= person else "person"}
+
+
 # ------------------------------------------------------------------------------------------ rollouts
 
 
@@ -647,11 +672,17 @@ class _EvalContext:
             "freezing_rate": int(h["acc_freeze"][i]) / max(e, 1),
             "jerk_rms_mps3": jerk_rms,
             "failure_cause": None, "failure_part": None, "hit_part_last_seen_s": None,
+            "violation_initiator": None, "robot_approach_mps": None, "person_approach_mps": None,
+            "robot_speed_at_violation_mps": None,
         }
         if violated and not blow:
             fa = self._attribute(i, h)
             rec["failure_cause"], rec["failure_part"] = fa["cause"], fa["part"]
             rec["hit_part_last_seen_s"] = fa["last_seen_s"]
+            ap = fa["approach"]
+            rec["violation_initiator"] = ap["initiator"]
+            rec["robot_approach_mps"], rec["person_approach_mps"] = ap["robot_approach_mps"], ap["person_approach_mps"]
+            rec["robot_speed_at_violation_mps"] = ap["robot_speed_mps"]
         return rec
 
     def _astar_reference_m(self, spec: TrialSpec) -> float:
@@ -688,6 +719,9 @@ class _EvalContext:
             robot_pose_before=h["pose_h"][sv - 1, i], robot_xy_at=h["pose_h"][sv, i, :2],
             cmd_window=h["cmd_h"][steps, i], vel_window=h["vel_h"][steps - 1, i], rig=self.rig,
             geom=self.env.world.geom, robot_height_m=self.H, max_speed_mps=self.v_max)
+        # pre-impact approach speeds: the step before the violation and the one before that (torso = body 0)
+        out["approach"] = contact_approach(h["pose_h"][sv - 1, i, :2], h["vel_h"][sv - 1, i], hist[max(K - 3, 0)][0, :2],
+                                           hist[K - 2][0, :2], self.dt)
         out["last_seen_s"] = None
         part = out["part_index"]
         for k in range(K - 2, -1, -1):                    # back from the step before the violation
@@ -755,6 +789,9 @@ def summarize(records: Sequence[dict]) -> dict:
                                       and r.get("hit_part_last_seen_s") is not None),
         "sensing_unseen_2s": sum(1 for r in viol if r["failure_cause"] == "sensing"
                                  and r.get("hit_part_last_seen_s") is None),
+        # who closed the gap just before each violation (contact_approach)
+        "violation_initiator": {k: sum(1 for r in viol if r.get("violation_initiator") == k) for k in ("robot", "person")},
+        "robot_speed_at_violation_mean_mps": _mean([r.get("robot_speed_at_violation_mps") for r in viol]),
         "contact_rate": len(contact) / n,
         "contacts_mean": _mean([r["contacts"] for r in records]),
         "time_in_contact_mean_s": _mean([r["time_in_contact_s"] for r in records]),

@@ -71,7 +71,7 @@ def load_layouts(scene_cfg, generate_if_missing: bool = True):
         for p, lay in zip(paths, generate_set(scene_cfg.num_layouts, scene_cfg.layout_seed,
                                               max_boxes=scene_cfg.max_boxes,
                                               resolution_m=scene_cfg.grid_resolution_m)):
-            tmp = p + ".tmp.usda"
+            tmp = f"{p}.{os.getpid()}.tmp.usda"             # per process: concurrent runs share the folder
             write_stage(lay, tmp)
             os.replace(tmp, p)
     return read_all(paths)
