@@ -10,7 +10,7 @@ log=${LOG:-/tmp/warpcrowd_run}
 resume=()
 if [ -n "${RESUME:-}" ]; then
   ckpt=$RESUME
-  [ "$RESUME" = 1 ] && ckpt=$(ls "$log"/model_*.pt 2>/dev/null | sort -t_ -k3 -n | tail -1)
+  [ "$RESUME" = 1 ] && ckpt=$(ls -v "$log"/model_*.pt 2>/dev/null | tail -1)
   [ -z "$ckpt" ] && { echo "RESUME set but no checkpoint found in $log"; exit 2; }
   resume=(--resume "$ckpt")      # after the flags: it wins over a --resume among them
 else
@@ -19,7 +19,7 @@ fi
 start=$(date +%s)
 timeout --signal=INT "$limit" python train/run.py --log_dir "$log" "$@" "${resume[@]}" 2>&1 | grep -v "^Module" | tail -n 60
 echo "wall_s=$(( $(date +%s) - start ))"
-last=$(ls "$log"/model_*.pt 2>/dev/null | sort -t_ -k3 -n | tail -1)
+last=$(ls -v "$log"/model_*.pt 2>/dev/null | tail -1)
 if [ -n "$last" ]; then
   cp "$last" "$out/"
   cp "$log"/exported/* "$out/" 2>/dev/null
