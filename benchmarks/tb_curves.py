@@ -15,6 +15,9 @@ import argparse
 import glob
 import json
 import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 TAGS = ("Episode/success", "Episode/violation", "Episode/goal_reached", "Episode/peak_force_N",
         "Episode/time_to_goal_s", "Episode/density_ppm2", "Loss/aux", "Perf/total_fps", "Train/mean_reward")
@@ -50,8 +53,9 @@ def main(argv=None):
         p.error(f"--every={a.every} is out of range; allowed >= 1")
     out = dict(json.loads(a.meta))
     out["runs"] = {os.path.basename(os.path.normpath(d)): read_curves(d, a.every) for d in a.log_dirs}
-    with open(a.out, "w") as f:
-        json.dump(out, f, indent=1)
+    from benchmarks.throughput import write_json   # the benchmarks' one atomic JSON writer
+
+    write_json(a.out, out)
     print(f"wrote {a.out}: " + ", ".join(f"{k} iterations {v['iterations']}" for k, v in out["runs"].items()))
 
 
