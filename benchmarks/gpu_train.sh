@@ -8,7 +8,12 @@ set -u
 out=$1; limit=$2; shift 2
 log=${LOG:-/tmp/warpcrowd_run}
 resume=()
+args=("$@")
 if [ -n "${RESUME:-}" ]; then
+  args=(); skip=0                # a resumed run continues its checkpoint: drop a warm start's --init_from
+  for a in "$@"; do
+    if [ "$skip" = 1 ]; then skip=0; elif [ "$a" = --init_from ]; then skip=1; else args+=("$a"); fi
+  done
   ckpt=$RESUME
   [ "$RESUME" = 1 ] && ckpt=$(ls -v "$log"/model_*.pt 2>/dev/null | tail -1)
   [ -z "$ckpt" ] && { echo "RESUME set but no checkpoint found in $log"; exit 2; }
@@ -17,7 +22,7 @@ else
   rm -rf "$log"
 fi
 start=$(date +%s)
-timeout --signal=INT "$limit" python train/run.py --log_dir "$log" "$@" "${resume[@]}" 2>&1 | grep -v "^Module" | tail -n 60
+timeout --signal=INT "$limit" python train/run.py --log_dir "$log" "${args[@]}" "${resume[@]}" 2>&1 | grep -v "^Module" | tail -n 60
 echo "wall_s=$(( $(date +%s) - start ))"
 last=$(ls -v "$log"/model_*.pt 2>/dev/null | tail -1)
 if [ -n "$last" ]; then

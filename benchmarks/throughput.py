@@ -130,6 +130,34 @@ def stage_breakdown(env, reps=3):
     return {k: v / reps for k, v in st.items()}
 
 
+def kernel_profile(env, steps=2, top=25):
+    """GPU milliseconds per control step of each kernel (summed over its launches), from Warp's CUDA activity
+    timing over ``steps`` eager control steps (no CUDA graph, so every launch is recorded); the top ``top``."""
+    import torch
+    import warp as wp
+
+    a = torch.zeros((env.num_envs, 3), device=env.device)
+    graph, env.world._graph = env.world._graph, None
+    use_graph, env.cfg.physics.cuda_graph = env.cfg.physics.cuda_graph, False
+    try:
+        wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+        for _ in range(steps):
+            env.step(a)
+        results = wp.timing_end()
+    finally:
+        env.world._graph, env.cfg.physics.cuda_graph = graph, use_graph
+    per = {}
+    for r in results:
+        name = r.name.split("(")[0].removeprefix("forward kernel ").strip()
+        ms, count = per.get(name, (0.0, 0))
+        per[name] = (ms + r.elapsed, count + 1)
+    ranked = sorted(per.items(), key=lambda kv: -kv[1][0])
+    total = sum(ms for ms, _ in per.values())
+    out = {"total_kernel_ms_per_step": round(total / steps, 3)}
+    out.update({k: {"ms_per_step": round(ms / steps, 3), "launches_per_step": c // steps} for k, (ms, c) in ranked[:top]})
+    return out
+
+
 def time_train(env, iters, torch_compile_mode=None):
     from warpcrowd.checkpoint import WarpCrowdRunner
     from warpcrowd.policy import make_runner_cfg
@@ -171,7 +199,12 @@ def main(argv=None):
     p.add_argument("--breakdown", action="store_true", help="also measure the per-stage breakdown")
     p.add_argument("--learner", nargs="+", default=["fp32"], choices=["fp32", "bf16", "compile", "bf16_compile"],
                    help="train mode: learner variants (bf16 autocast, torch.compile 'default' mode)")
+    p.add_argument("--kernel_profile", action="store_true",
+                   help="CUDA only: time every kernel of a few eager control steps (wp.timing_begin), top 25 by time")
     p.add_argument("--json", default=None)
+    from warpcrowd.cli import add_set_arg, apply_overrides
+
+    add_set_arg(p, example="physics.park_kinematic=false")
     args = p.parse_args(argv)
 
     import torch
@@ -194,11 +227,14 @@ def main(argv=None):
             torch.cuda.reset_peak_memory_stats()
         cfg = make_cfg(n, rho, device, peds, iters)
         cfg.train.mixed_precision = learner in ("bf16", "bf16_compile")
+        apply_overrides(cfg, args.set)                # validates
         t0 = time.perf_counter()
         env = WarpCrowdEnv(cfg, render_depth=(mode != "sim"))
         build_s = time.perf_counter() - t0
         rec = {"mode": mode, "num_envs": n, "density": rho, "max_pedestrians": peds,
                "xpbd_iterations": iters, "build_s": round(build_s, 2)}
+        if args.set:
+            rec["overrides"] = list(args.set)
         if mode == "train":
             rec["learner"] = learner
             rec["steps_per_s"], rec["stages_ms"] = time_train(
@@ -207,6 +243,11 @@ def main(argv=None):
             rec["steps_per_s"] = time_env(env, args.steps)
         if args.breakdown and mode == "sim_depth":
             rec["stages_ms"] = stage_breakdown(env)
+        if args.kernel_profile and mode != "train" and device.startswith("cuda"):
+            try:
+                rec["kernels_ms"] = kernel_profile(env)
+            except Exception as e:  # noqa: BLE001 - a profiler that cannot run must not lose the point's timing
+                rec["kernels_ms"] = {"error": f"{type(e).__name__}: {e}"}
         if device.startswith("cuda"):
             free, total = wp.get_device(device).free_memory, wp.get_device(device).total_memory
             rec["peak_mem_gb"] = round(max(torch.cuda.max_memory_allocated() / 1e9, (total - free) / 1e9), 3)
@@ -229,4 +270,6 @@ def write_json(path, out):
 
 
 if __name__ == "__main__":
-    main()
+    from warpcrowd.cli import run_main
+
+    run_main(main)

@@ -75,6 +75,7 @@ def reset_worlds(
     speed_min: float,
     speed_max: float,
     bidirectional: int,
+    park_kinematic: int,                             # 0: parked slots stay DYNAMIC, joints on (solved)
     # scratch
     perm: wp.array2d(dtype=wp.int32),                # (N, C)
     # outputs: model and state
@@ -168,8 +169,12 @@ def reset_worlds(
             for part in range(3):
                 body_q[tb + part] = wp.transform(park, wp.quat_identity())
                 body_qd[tb + part] = wp.spatial_vector()
-                body_flags[tb + part] = BODY_KINEMATIC
-                joint_enabled[jr + part] = False          # root, left hip, right hip (built in that order)
+                if park_kinematic != 0:
+                    body_flags[tb + part] = BODY_KINEMATIC
+                    joint_enabled[jr + part] = False      # root, left hip, right hip (built in that order)
+                else:                                     # held 50 m down by the root anchor, and solved
+                    body_flags[tb + part] = BODY_DYNAMIC
+                    joint_enabled[jr + part] = True
             ped_active[w, p] = 0
             continue
         k = p + wp.randi(rng, 0, nfree - p)              # partial Fisher-Yates

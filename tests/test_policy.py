@@ -227,6 +227,32 @@ def test_learn_checkpoint_and_resume(tmp_path):
     assert float(runner2.alg.optimizer.state_dict()["state"][0]["step"]) == step_saved + 4
 
 
+def test_init_from_adds_a_rear_camera_without_changing_the_policy(tmp_path):
+    """Warm start with an extra camera: the widened actor and critic compute exactly what the checkpoint's did
+    on the front channels, whatever the rear camera sees; the optimizer and iteration start fresh."""
+    from warpcrowd.config import CameraConfig
+
+    old = make_runner(log_dir=tmp_path, warpcrowd_cfg=WarpCrowdConfig(num_envs=4, device="cpu"))
+    old.learn(2)
+    ckpt = str(tmp_path / "model_1.pt")
+    rear_cfg = WarpCrowdConfig(num_envs=4, device="cpu", camera=CameraConfig(extra_cameras=["rear"]))
+    env8 = SyntheticNavEnv(history=8, seed=5)                           # 4 frames x (front, rear)
+    new = make_runner(env=env8, seed=9, warpcrowd_cfg=rear_cfg)
+    new.init_from(ckpt)
+    assert new.current_learning_iteration == 0 and len(new.alg.optimizer.state_dict()["state"]) == 0
+    obs8 = env8.get_observations()
+    obs4 = obs8.clone()
+    obs4["depth"] = obs8["depth"][:, 0::2].clone()                      # channel k * 2 + 0: frame k, front
+    torch.testing.assert_close(new.get_inference_policy()(obs8), old.get_inference_policy()(obs4))
+    torch.testing.assert_close(new.alg.critic(obs8), old.alg.critic(obs4))
+    w = new.alg.actor.state_dict()["cnns.depth.cnn.0.weight"]
+    assert w.shape[1] == 8 and torch.count_nonzero(w[:, 1::2]) == 0 and torch.count_nonzero(w[:, 0::2]) > 0
+    # and back: a checkpoint with a rear camera does not fit a front-only run
+    new.save(str(tmp_path / "rear.pt"))
+    with pytest.raises(CheckpointError, match="missing \\['rear'\\]"):
+        make_runner(warpcrowd_cfg=WarpCrowdConfig(num_envs=4, device="cpu")).init_from(str(tmp_path / "rear.pt"))
+
+
 def test_mixed_precision_update_runs():
     runner = make_runner(cfg=small_cfg(mixed_precision=True))
     runner.learn(1)

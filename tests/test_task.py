@@ -211,3 +211,34 @@ def test_parked_slots_are_switched_off_for_the_solver(env):
     assert np.all(np.abs(q[torso[act2], 2] - env.cfg.pedestrian.hip_height_m) < 0.05)   # upright, held by the root
     walked = np.linalg.norm(q[torso[:2], :2] - xy0, axis=-1)             # the slots of worlds 0, 1 were parked before
     assert walked.max() > 0.1                                            # they move again (not frozen as kinematic)
+
+
+def test_parked_slots_solved_or_not_give_the_same_walkers(env):
+    """``physics.park_kinematic=False`` (the benchmarks' switch) keeps parked slots DYNAMIC and solved, held 50 m
+    down by their root anchors; the active bodies move the same either way (a parked slot touches nothing)."""
+    import newton
+    import torch
+
+    from warpcrowd.task import WarpCrowdEnv
+
+    from warpcrowd.config import PhysicsConfig
+
+    solved = WarpCrowdEnv(small_cfg(physics=PhysicsConfig(park_kinematic=False)))
+    density = np.array([0.0, 0.5, 1.0, 1.0])
+    trajectories = []
+    for e in (env, solved):
+        e.reset_trials(np.zeros(4, np.int32), np.zeros(4, np.int32), np.arange(4, dtype=np.int32), density)
+        for _ in range(3):
+            e.step(torch.full((4, 3), 0.5))
+        trajectories.append((e.world.ped_active.numpy().astype(bool), e.world.state_0.body_q.numpy()))
+    w = solved.world
+    act = trajectories[1][0]
+    assert (~act).any() and act.any()
+    bodies = w.ped_first_body.numpy()[..., None] + np.arange(3)
+    joints = w.ped_root_joint.numpy()[..., None] + np.arange(3)
+    assert np.all(w.model.body_flags.numpy()[bodies[~act]] == int(newton.BodyFlags.DYNAMIC))
+    assert w.model.joint_enabled.numpy()[joints[~act]].all()
+    assert np.all(trajectories[1][1][bodies[~act], 2] < -40.0)          # held down there by the root anchor
+    assert np.array_equal(trajectories[0][0], act)
+    live = np.concatenate([bodies[act].ravel(), w.robot_body.numpy()])
+    np.testing.assert_allclose(trajectories[0][1][live], trajectories[1][1][live], atol=1e-5)

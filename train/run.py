@@ -34,6 +34,9 @@ def parse(argv=None):
     p.add_argument("--density", type=density_arg, default=None, help="persons/m^2: a value or LOW:HIGH (default 1.0)")
     p.add_argument("--log_dir", type=str, default=None, help="default logs/<date-time>")
     p.add_argument("--resume", type=str, default=None, help="checkpoint to continue from (iteration and optimizer)")
+    p.add_argument("--init_from", type=str, default=None,
+                   help="start from this checkpoint's weights (fresh optimizer, iteration 0); it may have fewer "
+                        "cameras than this run (--set camera.extra_cameras='[\"rear\"]')")
     p.add_argument("--num_steps_per_env", type=int, default=None)
     p.add_argument("--save_interval", type=int, default=None, help="iterations between checkpoints (default 50)")
     p.add_argument("--mixed_precision", action="store_true", help="bf16 autocast in the learner")
@@ -71,8 +74,11 @@ def main(argv=None):
     apply_overrides(cfg, args.set)                    # validates
     if args.max_iterations is not None and args.max_iterations < 1:
         raise ConfigError(f"--max_iterations={args.max_iterations} is out of range; allowed >= 1")
-    if args.resume is not None and not os.path.isfile(args.resume):
-        raise ConfigError(f"--resume {args.resume!r}: no such checkpoint file")
+    for flag in ("resume", "init_from"):
+        if getattr(args, flag) is not None and not os.path.isfile(getattr(args, flag)):
+            raise ConfigError(f"--{flag} {getattr(args, flag)!r}: no such checkpoint file")
+    if args.resume is not None and args.init_from is not None:
+        raise ConfigError("--resume and --init_from exclude each other (continue a run, or start one from weights)")
 
     import torch
     from tqdm import tqdm
@@ -92,6 +98,9 @@ def main(argv=None):
     runner_cfg = make_runner_cfg(cfg.train)
     runner = WarpCrowdRunner(env, runner_cfg, log_dir=log_dir, device=env.device)
     steps_per_it = cfg.num_envs * cfg.train.num_steps_per_env
+    if args.init_from:
+        runner.init_from(args.init_from)
+        print(f"[warpcrowd] weights from {args.init_from}")
     if args.resume:
         runner.load(args.resume)
         runner.current_learning_iteration += 1        # the saved iteration is complete

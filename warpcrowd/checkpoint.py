@@ -15,6 +15,10 @@ mid-write leaves a truncated ``model_<it>.pt``), and ``OnPolicyRunner.load`` cal
 * :class:`WarpCrowdRunner` is an ``OnPolicyRunner`` whose ``save`` / ``load`` go through the two functions
   above; ``save`` also records the warpcrowd config, the observation group shapes and versions in
   ``infos``. Resuming restores actor, critic, optimizer state and the iteration counter.
+  :meth:`WarpCrowdRunner.init_from` instead starts a new run from a checkpoint's weights only (fresh optimizer,
+  iteration 0), and may add cameras: :func:`widen_camera_channels` gives the new cameras' input channels of
+  the first convolution zero weights, so the warm-started policy acts exactly like the old one until it learns
+  to use them.
 
 Iteration semantics are rsl-rl's: the stored ``iter`` is the index of the last finished iteration, and a
 resumed ``learn(n)`` runs indices ``iter .. iter + n - 1`` (the first resumed iteration reuses the last
@@ -203,6 +207,55 @@ def check_optimizer_state(optimizer: torch.optim.Optimizer, opt_state: Mapping[s
                                       f"{tuple(v.shape)}, the parameter has {tuple(p.shape)}")
 
 
+# ------------------------------------------------------------------------------------------ warm start
+
+
+def camera_names(warpcrowd_cfg: Mapping[str, Any] | None) -> tuple[list[str], int]:
+    """(camera names in channel order, history K) of a config dict (``to_dict()``; defaults if absent)."""
+    cam = (warpcrowd_cfg or {}).get("camera", {}) if isinstance(warpcrowd_cfg, Mapping) else {}
+    return ["front"] + list(cam.get("extra_cameras", [])), int(cam.get("history", 4))
+
+
+def widen_camera_channels(old_state: Mapping[str, torch.Tensor], model: nn.Module, old_cameras: list[str],
+                          new_cameras: list[str], history: int, *, what: str = "model",
+                          path: str | os.PathLike = "<memory>") -> dict[str, torch.Tensor]:
+    """``old_state`` reshaped to fit ``model``, whose depth input has more cameras than the checkpoint's.
+
+    The depth history has channel ``k * C + c`` for frame ``k`` and camera ``c`` (DepthSensor). In each first
+    convolution (``...cnn.0.weight``, in-channels ``history * C``) a camera present in both runs keeps its
+    weights at its new channels; a new camera's channels get zeros, so the widened network computes exactly
+    what the old one did whatever the new cameras see. Every other tensor must match in shape.
+    """
+    path = os.fspath(path)
+    missing = [c for c in old_cameras if c not in new_cameras]
+    if missing:
+        raise CheckpointError(f"checkpoint {path!r}: its cameras {old_cameras} are not all in this run's "
+                              f"{new_cameras} (missing {missing})")
+    own = model.state_dict()
+    out = {}
+    for name, target in own.items():
+        if name not in old_state:
+            raise CheckpointError(f"checkpoint {path!r}: {what} has no parameter {name!r}")
+        old = old_state[name]
+        if tuple(old.shape) == tuple(target.shape):
+            out[name] = old
+            continue
+        c_old, c_new = len(old_cameras), len(new_cameras)
+        widen = (name.endswith("cnn.0.weight") and old.dim() == 4 and old.shape[1] == history * c_old
+                 and target.shape[1] == history * c_new and old.shape[0] == target.shape[0]
+                 and old.shape[2:] == target.shape[2:])
+        if not widen:
+            raise CheckpointError(f"checkpoint {path!r}: architecture mismatch in {what}: parameter {name!r} has "
+                                  f"shape {tuple(old.shape)} in the checkpoint but {tuple(target.shape)} in the "
+                                  f"model (only the cameras may differ: {old_cameras} -> {new_cameras})")
+        w = torch.zeros_like(target)
+        for k in range(history):
+            for c, cam in enumerate(old_cameras):
+                w[:, k * c_new + new_cameras.index(cam)] = old[:, k * c_old + c]
+        out[name] = w
+    return out
+
+
 # -------------------------------------------------------------------------------------------- runner
 
 
@@ -244,6 +297,25 @@ class WarpCrowdRunner(OnPolicyRunner):
         """Atomic save (same file layout as rsl-rl) plus the warpcrowd infos; uploads like rsl-rl."""
         save_checkpoint_atomic(_state_of_runner(self, self.checkpoint_infos(infos)), path)
         self.logger.save_model(path, self.current_learning_iteration)
+
+    def init_from(self, path: str, map_location: str | None = None) -> None:
+        """Start this run from the actor and critic weights of ``path`` (optimizer and iteration stay fresh).
+
+        The checkpoint's cameras must be a subset of this run's (``camera.extra_cameras`` may add ``down`` /
+        ``rear``, see :func:`widen_camera_channels`); everything else must have the same shape.
+        """
+        loaded = load_checkpoint(path, map_location=map_location, required_keys=("actor_state_dict", "critic_state_dict"))
+        infos = loaded.get("infos") or {}
+        old_cams, old_k = camera_names(infos.get("warpcrowd_cfg") if isinstance(infos, dict) else None)
+        new_cams, new_k = camera_names(self.warpcrowd_cfg)
+        if old_k != new_k:
+            raise CheckpointError(f"checkpoint {os.fspath(path)!r}: depth history {old_k} frames, this run has {new_k}")
+        states = {}
+        for what, model, key in (("actor", self.alg._raw_actor, "actor_state_dict"),
+                                 ("critic", self.alg._raw_critic, "critic_state_dict")):
+            states[what] = widen_camera_channels(loaded[key], model, old_cams, new_cams, new_k, what=what, path=path)
+        self.alg._raw_actor.load_state_dict(states["actor"])          # all checked above: nothing half-loaded
+        self.alg._raw_critic.load_state_dict(states["critic"])
 
     def load(self, path: str, load_cfg: dict | None = None, strict: bool = True,
              map_location: str | None = None) -> dict:

@@ -242,6 +242,8 @@ class PhysicsConfig(_Validated):
     xpbd_iterations: int = 4
     nan_guard: bool = True                # detect non-finite / exploding worlds and reset them
     cuda_graph: bool = True               # capture the physics of a control step as one CUDA graph
+    park_kinematic: bool = True           # unused pedestrian slots KINEMATIC with joints off (XPBD skips
+                                          # them); False solves them like walkers (for benchmarks/NOTES.md)
     max_body_speed_mps: float = 20.0      # a body faster than this marks its world as exploded
 
     def validate(self):
@@ -286,12 +288,14 @@ class RewardConfig(_Validated):
     goal: float = 10.0                    # once, on reaching the goal
     time: float = -0.01                   # per step (switch off with 0)
     action_rate: float = -0.01            # smoothness: squared change of normalised actions (0 = off)
+    approach: float = 0.0                 # per m/s of the robot's speed into a person within 0.3 m, beyond
+                                          # 0.3 m/s, per step (rewards.approach; off by default)
 
     def validate(self):
         # rewards are >= 0 and penalties <= 0: a flipped sign would train the opposite behaviour silently
         for name in ("progress", "goal"):
             _check(f"reward.{name}", getattr(self, name), 0.0, 1e4)
-        for name in ("path_deviation", "disturbance", "violation", "time", "action_rate"):
+        for name in ("path_deviation", "disturbance", "violation", "time", "action_rate", "approach"):
             _check(f"reward.{name}", getattr(self, name), -1e4, 0.0)
 
 

@@ -2,8 +2,9 @@
 
 The paper's minimal task: 1) follow the coarse global path, 2) minimise disturbance = contact force /
 130 N (ISO/TS 15066 lower-leg pain threshold), so the policy can reason about tolerable contact. On top:
-a violation penalty (the episode ends), a goal bonus, a per-step time cost and an action-rate
-(smoothness) cost; a term whose scale is 0 is switched off and not computed.
+a violation penalty (the episode ends), a goal bonus, a per-step time cost, an action-rate
+(smoothness) cost and, off by default, an approach cost (the robot's own speed into a person it is about
+to touch, beyond a safe speed); a term whose scale is 0 is switched off and not computed.
 Rewards are per control step (0.1 s); the total is the sum of scale * term.
 """
 
@@ -13,6 +14,12 @@ import dataclasses
 from dataclasses import dataclass
 
 import torch
+
+# The approach term: people whose footprint is within APPROACH_GAP_M of the robot's rim count as about to be
+# touched; driving into them faster than APPROACH_SAFE_SPEED_MPS costs. 0.3 m/s into a standing person peaks
+# near 74 N, about half the 130 N threshold (docs/contact_model.md: 0 / 74 / 148 N at 0 / 0.3 / 0.6 m/s).
+APPROACH_GAP_M = 0.3
+APPROACH_SAFE_SPEED_MPS = 0.3
 
 
 @dataclass
@@ -24,6 +31,8 @@ class StepContext:
     reached: torch.Tensor            # (N,) bool, goal reached
     actions: torch.Tensor            # (N, 3) clamped actions this step
     prev_actions: torch.Tensor       # (N, 3)
+    closing_speed_mps: torch.Tensor | None = None  # (N,) robot's fastest approach to anyone within
+                                                   # APPROACH_GAP_M [m/s] (closing_speed); only when needed
 
 
 def progress(c: StepContext):
@@ -57,12 +66,32 @@ def action_rate(c: StepContext):
     return ((c.actions - c.prev_actions) ** 2).sum(-1)
 
 
+def approach(c: StepContext):
+    """The robot's own speed into a person within reach, beyond the safe speed [m/s] (people walking into a
+    standing robot cost nothing: the robot is not to blame, and it cannot learn from it here)."""
+    return (c.closing_speed_mps - APPROACH_SAFE_SPEED_MPS).clamp(min=0.0)
+
+
 TERMS = {"progress": progress, "path_deviation": path_deviation, "disturbance": disturbance,
-         "violation": violation, "goal": goal, "time": time, "action_rate": action_rate}
+         "violation": violation, "goal": goal, "time": time, "action_rate": action_rate,
+         "approach": approach}
 
 
 def active_terms(reward_cfg) -> list[str]:
     return [f.name for f in dataclasses.fields(reward_cfg) if getattr(reward_cfg, f.name) != 0.0]
+
+
+def closing_speed(robot_xy, robot_vel_xy, ped_xy, ped_active, contact_dist_m: float):
+    """(N,) the robot's fastest approach to anyone within reach: max over people whose centre is closer than
+    ``contact_dist_m + APPROACH_GAP_M`` (robot radius + person footprint = touching) of the robot velocity's
+    component toward them, clamped at 0; 0 if nobody is within reach.
+
+    robot_xy, robot_vel_xy (N, 2) [m, m/s]; ped_xy (N, P, 2) [m]; ped_active (N, P) bool."""
+    rel = ped_xy - robot_xy[:, None, :]
+    dist = torch.linalg.norm(rel, dim=-1)
+    near = ped_active & (dist < contact_dist_m + APPROACH_GAP_M)
+    toward = (rel * robot_vel_xy[:, None, :]).sum(-1) / dist.clamp(min=1e-6)
+    return torch.where(near, toward, torch.zeros_like(toward)).amax(dim=1).clamp(min=0.0)
 
 
 def compute(reward_cfg, ctx: StepContext):

@@ -235,9 +235,15 @@ class WarpCrowdEnv(VecEnv):
         reached = goal_dist < cfg.task.goal_radius_m
         timeout = self.episode_length_buf >= self.max_episode_length
         blowup = wp.to_torch(w.bad_world).bool()
+        closing = None
+        if cfg.reward.approach != 0.0:
+            ped_xy, _, active = self.pedestrian_state()
+            closing = reward_terms.closing_speed(pose[:, :2], vel[:, :2], ped_xy, active,
+                                                 cfg.robot.radius_m + PED_FOOTPRINT_RADIUS_M)
         ctx = reward_terms.StepContext(progress_delta_m=(s - self.progress_m).clamp(-1.0, 1.0), path_distance_m=dev_m,
                                        force_ratio=ratio, violation=violation, reached=reached,
-                                       actions=self.actions, prev_actions=self.prev_actions)
+                                       actions=self.actions, prev_actions=self.prev_actions,
+                                       closing_speed_mps=closing)
         rew, terms = reward_terms.compute(cfg.reward, ctx)
         rew = torch.where(blowup, torch.zeros_like(rew), rew)
         self.progress_m = torch.maximum(self.progress_m, s)

@@ -330,7 +330,7 @@ class CrowdWorld:
             pc.hip_height_m, pc.hip_offset_m, c.robot.radius_m + 0.6,
             c.crowd.standing_fraction, c.crowd.inattentive_fraction, c.crowd.desired_speed_mean_mps,
             c.crowd.desired_speed_std_mps, c.crowd.desired_speed_min_mps, c.crowd.desired_speed_max_mps,
-            int(c.crowd.bidirectional), self.perm_scratch,
+            int(c.crowd.bidirectional), int(c.physics.park_kinematic), self.perm_scratch,
         ], outputs=[
             self.state_0.body_q, self.state_0.body_qd, self.model.body_flags, self.model.joint_enabled,
             self.model.joint_X_p, self.model.shape_transform,
