@@ -31,7 +31,6 @@ step profile    90 python $T --num_envs 4096 --density 1.0 --modes sim_depth --s
 step parking    150 python $T --num_envs 4096 --density 1.0 --modes sim sim_depth --json $out/throughput_${tag}_parked_kinematic.json
 step noparking  150 python $T --num_envs 4096 --density 1.0 --modes sim sim_depth --set physics.park_kinematic=false --json $out/throughput_${tag}_parked_solved.json
 step trainscale 240 python $T --num_envs 256 1024 8192 --density 1.0 --modes train --train_iters 3 --json $out/throughput_${tag}_train_scaling.json
-step compile    200 python $T --num_envs 4096 --density 1.0 --modes train --learner compile --train_iters 3 --json $out/throughput_${tag}_learner_compile.json
 step density    80 python $T --num_envs 4096 --density 0.0 1.6 --modes sim_depth --json $out/throughput_${tag}_density.json
 step iters      60 python $T --num_envs 4096 --density 1.0 --modes sim_depth --xpbd_iterations 2 --json $out/throughput_${tag}_iters2.json
 for n in 1024 4096; do
@@ -39,6 +38,7 @@ for n in 1024 4096; do
 done
 step soak       120 python benchmarks/soak.py --device cuda --num_envs 4096 --steps 250 --json $out/soak_${tag}.json
 step maxworlds  300 python $T --num_envs 16384 32768 --density 1.0 --modes sim_depth --steps 5 --json $out/throughput_${tag}_maxworlds.json
+step compile    200 python $T --num_envs 4096 --density 1.0 --modes train --learner compile --train_iters 3 --json $out/throughput_${tag}_learner_compile.json
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv > $out/card.csv
 tar -czf "$dest/sweep.tgz" -C $out .
 echo "total $(( $(date +%s) - start ))s"
