@@ -26,7 +26,8 @@ step train200   90 python $T --num_envs 200 --density 1.0 --modes sim_depth trai
 step scaling    240 python $T --num_envs 256 1024 4096 8192 --density 1.0 --modes sim sim_depth --json $out/throughput_${tag}_scaling.json
 step learner    150 python $T --num_envs 4096 --density 1.0 --modes train --learner fp32 bf16 compile --train_iters 3 --json $out/throughput_${tag}_learner.json
 # per-kernel GPU time of eager control steps (Warp CUDA activity timing): which kernels hold the step back
-step profile    90 python $T --num_envs 4096 --density 1.0 --modes sim_depth --steps 5 --kernel_profile --json $out/throughput_${tag}_profile.json
+# (as the first step of a fresh machine it also compiles every kernel module: hence its longer limit)
+step profile    200 python $T --num_envs 4096 --density 1.0 --modes sim_depth --steps 5 --kernel_profile --json $out/throughput_${tag}_profile.json
 # kinematic parking isolated on one card: the same points with parked slots solved like walkers
 step parking    150 python $T --num_envs 4096 --density 1.0 --modes sim sim_depth --json $out/throughput_${tag}_parked_kinematic.json
 step noparking  150 python $T --num_envs 4096 --density 1.0 --modes sim sim_depth --set physics.park_kinematic=false --json $out/throughput_${tag}_parked_solved.json
