@@ -19,7 +19,6 @@ import datetime
 import json
 import os
 import platform
-import subprocess
 import sys
 import time
 
@@ -27,26 +26,21 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def card_info():
-    import torch
+    """(card, driver) of this machine: the GPU if one is usable, else the CPU (warpcrowd.device.machine_info)."""
+    from warpcrowd.device import machine_info
 
-    if torch.cuda.is_available():
-        name = torch.cuda.get_device_name(0)
-        try:
-            drv = subprocess.run(["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"],
-                                 capture_output=True, text=True, timeout=10).stdout.strip()
-        except Exception:  # noqa: BLE001
-            drv = "unknown"
-        return name, drv
-    cpu = platform.processor() or platform.machine()
+    return machine_info()
+
+
+def cpu_times():
+    """(steal, total) jiffies of all CPUs from /proc/stat (Linux; None elsewhere): time the hypervisor gave to
+    other guests shows up as steal, and a CPU figure measured under steal is not this machine's speed."""
     try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f"CPU: {cpu} ({os.cpu_count()} cores)", "n/a"
+        with open("/proc/stat") as f:
+            vals = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return vals[7] if len(vals) > 7 else 0, sum(vals)
 
 
 def versions():
@@ -199,6 +193,8 @@ def main(argv=None):
     p.add_argument("--breakdown", action="store_true", help="also measure the per-stage breakdown")
     p.add_argument("--learner", nargs="+", default=["fp32"], choices=["fp32", "bf16", "compile", "bf16_compile"],
                    help="train mode: learner variants (bf16 autocast, torch.compile 'default' mode)")
+    p.add_argument("--cpu_workers", type=int, default=1,
+                   help="CPU only: split the worlds over this many processes (warpcrowd.sharded.ShardedEnv)")
     p.add_argument("--kernel_profile", action="store_true",
                    help="CUDA only: time every kernel of a few eager control steps (wp.timing_begin), top 25 by time")
     p.add_argument("--json", default=None)
@@ -206,6 +202,9 @@ def main(argv=None):
 
     add_set_arg(p, example="physics.park_kinematic=false")
     args = p.parse_args(argv)
+    if args.cpu_workers < 1 or (args.cpu_workers > 1 and (args.breakdown or args.kernel_profile)):
+        p.error(f"--cpu_workers={args.cpu_workers}: allowed >= 1, and 1 with --breakdown / --kernel_profile "
+                "(they time one process's stages)")
 
     import torch
     import warp as wp
@@ -229,18 +228,29 @@ def main(argv=None):
         cfg.train.mixed_precision = learner in ("bf16", "bf16_compile")
         apply_overrides(cfg, args.set)                # validates
         t0 = time.perf_counter()
-        env = WarpCrowdEnv(cfg, render_depth=(mode != "sim"))
+        if args.cpu_workers > 1:
+            from warpcrowd.sharded import ShardedEnv
+
+            env = ShardedEnv(cfg, args.cpu_workers, render_depth=(mode != "sim"))
+        else:
+            env = WarpCrowdEnv(cfg, render_depth=(mode != "sim"))
         build_s = time.perf_counter() - t0
         rec = {"mode": mode, "num_envs": n, "density": rho, "max_pedestrians": peds,
                "xpbd_iterations": iters, "build_s": round(build_s, 2)}
         if args.set:
             rec["overrides"] = list(args.set)
+        if args.cpu_workers > 1:
+            rec["cpu_workers"] = args.cpu_workers
         if mode == "train":
             rec["learner"] = learner
             rec["steps_per_s"], rec["stages_ms"] = time_train(
                 env, args.train_iters, "default" if learner in ("compile", "bf16_compile") else None)
         else:
+            t0 = cpu_times()
             rec["steps_per_s"] = time_env(env, args.steps)
+            t1 = cpu_times()
+            if t0 and t1 and not device.startswith("cuda") and t1[1] > t0[1]:
+                rec["cpu_steal_fraction"] = round((t1[0] - t0[0]) / (t1[1] - t0[1]), 3)
         if args.breakdown and mode == "sim_depth":
             rec["stages_ms"] = stage_breakdown(env)
         if args.kernel_profile and mode != "train" and device.startswith("cuda"):
@@ -254,6 +264,8 @@ def main(argv=None):
         rec["health"] = env.health_counters()
         print(json.dumps(rec), flush=True)
         out["results"].append(rec)
+        if hasattr(env, "close"):
+            env.close()
         del env
         import gc
         gc.collect()

@@ -129,6 +129,7 @@ def test_eval_cli_json_table_and_bit_for_bit(tmp_path, capsys):
     for k in ("command", "date", "device", "versions", "seed", "config", "trial_grid"):
         assert k in meta
     assert meta["device"] == "cpu" and meta["versions"]["warp"] and meta["versions"]["torch"]
+    assert meta["card"].startswith("CPU: ")                         # the machine, not only the device
     assert first["example_trajectory"]["trial"] == 2 and len(first["example_trajectory"]["robot_xy"]) > 1
 
     first["meta"].pop("date")

@@ -118,6 +118,7 @@ def main(argv=None):
 
     from warpcrowd import evaluation as ev
     from warpcrowd.baselines import make_baseline
+    from warpcrowd.device import machine_info
     from warpcrowd.task import WarpCrowdEnv
 
     torch.manual_seed(cfg.seed)
@@ -154,7 +155,8 @@ def main(argv=None):
         "meta": {
             "command": "python train/eval.py " + shlex.join(sys.argv[1:] if argv is None else list(argv)),
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-            "device": str(env.device), "versions": ev.versions(), "git_commit": _git_commit(),
+            "device": str(env.device), "card": machine_info(str(env.device))[0], "versions": ev.versions(),
+            "git_commit": _git_commit(),
             "method": method, "checkpoint": args.checkpoint,
             "checkpoint_sha256": _sha256(args.checkpoint) if args.checkpoint else None,
             "seed": cfg.seed, "num_trials": len(specs), "num_envs": cfg.num_envs,

@@ -32,3 +32,32 @@ def resolve_device(name: str | None = None) -> str:
         if idx >= wp.get_cuda_device_count():
             raise ConfigError(f"device={name!r}: only {wp.get_cuda_device_count()} CUDA device(s) present")
     return name
+
+
+def machine_info(device: str | None = None) -> tuple[str, str]:
+    """(card, driver) for result files: the GPU's name and driver for a CUDA device (default: the GPU if one
+    is usable), else ``"CPU: <model> (<n> cores)"`` and ``"n/a"``."""
+    import os
+    import platform
+    import subprocess
+
+    import torch
+
+    if (device is None and torch.cuda.is_available()) or (device or "").startswith("cuda"):
+        idx = int(device.split(":")[1]) if device and ":" in device else 0
+        try:
+            drv = subprocess.run(["nvidia-smi", "--query-gpu=driver_version", "--format=csv,noheader"],
+                                 capture_output=True, text=True, timeout=10).stdout.strip().splitlines()[0]
+        except Exception:  # noqa: BLE001 - a missing nvidia-smi must not fail a run that is already done
+            drv = "unknown"
+        return torch.cuda.get_device_name(idx), drv
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"CPU: {cpu} ({os.cpu_count()} cores)", "n/a"
