@@ -53,3 +53,23 @@ def test_bad_worker_counts_are_refused():
     cfg.device = "cuda"
     with pytest.raises(ConfigError, match="needs device='cpu'"):
         ShardedEnv(cfg, num_workers=2)
+
+
+def test_run_py_trains_with_two_cpu_workers(tmp_path, capsys):
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "train"))
+    from run import main
+
+    from warpcrowd.checkpoint import load_checkpoint
+
+    args = ["--num_envs", "2", "--device", "cpu", "--max_pedestrians", "4", "--num_layouts", "3",
+            "--num_steps_per_env", "4", "--no_export", "--max_iterations", "1", "--cpu_workers", "2",
+            "--log_dir", str(tmp_path)]
+    assert main(args) == 0
+    assert "2 worlds in 2 CPU processes [1, 1]" in capsys.readouterr().out
+    saved = load_checkpoint(tmp_path / "model_0.pt")
+    assert saved["infos"]["obs_shapes"]["depth"]["shape"][0] == 4
+    with pytest.raises(ConfigError, match="cpu_workers=0 is out of range"):
+        main(args[:-4] + ["--cpu_workers", "0", "--log_dir", str(tmp_path / "b")])

@@ -45,6 +45,9 @@ def parse(argv=None):
     p.add_argument("--action_latency_prob", type=float, default=None,
                    help="domain randomisation: share of episodes whose actions act 0.1 s late (default 0)")
     p.add_argument("--no_export", action="store_true", help="skip the TorchScript/ONNX export at the end")
+    p.add_argument("--cpu_workers", type=int, default=1,
+                   help="CPU only: step the worlds in this many processes, one core each (Warp runs CPU kernels "
+                        "on one thread; warpcrowd.sharded)")
     p.add_argument("--distributed", action="store_true",
                    help="multi-GPU: launch with torchrun; each rank uses cuda:LOCAL_RANK, its own seed and hallways")
     return p.parse_args(argv)
@@ -92,9 +95,16 @@ def main(argv=None):
     if plan is not None and not plan.is_main:
         log_dir = None                                # rank 0 alone logs and writes checkpoints
     t0 = time.perf_counter()
-    env = WarpCrowdEnv(cfg)
-    print(f"[warpcrowd] {cfg.num_envs} worlds on {env.device}; {len(env.layouts)} hallways; "
-          f"A* episode table {env.planning_time_s:.2f} s; set-up {time.perf_counter() - t0:.1f} s", flush=True)
+    if args.cpu_workers != 1:
+        from warpcrowd.sharded import ShardedEnv
+
+        env = ShardedEnv(cfg, args.cpu_workers)       # checks the count and the device
+        print(f"[warpcrowd] {cfg.num_envs} worlds in {args.cpu_workers} CPU processes {env.sizes}; "
+              f"set-up {time.perf_counter() - t0:.1f} s", flush=True)
+    else:
+        env = WarpCrowdEnv(cfg)
+        print(f"[warpcrowd] {cfg.num_envs} worlds on {env.device}; {len(env.layouts)} hallways; "
+              f"A* episode table {env.planning_time_s:.2f} s; set-up {time.perf_counter() - t0:.1f} s", flush=True)
     runner_cfg = make_runner_cfg(cfg.train)
     runner = WarpCrowdRunner(env, runner_cfg, log_dir=log_dir, device=env.device)
     steps_per_it = cfg.num_envs * cfg.train.num_steps_per_env
@@ -137,6 +147,8 @@ def main(argv=None):
     print(f"[warpcrowd] {todo} iterations, {todo * steps_per_it:,} control steps in {wall:.1f} s "
           f"({todo * steps_per_it / max(wall, 1e-9):,.0f} steps/s); checkpoint {final}")
     print(f"[warpcrowd] health: {env.health_counters()}")
+    if hasattr(env, "close"):                         # the CPU worker processes
+        env.close()
     if not args.no_export:
         paths = export_policy(runner, os.path.join(log_dir, "exported"))
         print(f"[warpcrowd] exported {paths}")
