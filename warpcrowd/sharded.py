@@ -14,7 +14,9 @@ would (per-world streams are keyed by seed and world index), so a sharded run is
 unsharded one with the same seed; each shard on its own is deterministic.
 
 Success looks like: ``ShardedEnv(cfg, 2).step(a)`` returns the same observation groups and shapes as
-``WarpCrowdEnv(cfg).step(a)``, and twice the control steps per second on two otherwise idle cores.
+``WarpCrowdEnv(cfg).step(a)`` (tests/test_sharded.py: equal to its shards run as plain environments), and up
+to ``num_workers`` times the control steps per second on idle cores (measured so far only on a contended
+2-core VM: 1.24x, benchmarks/NOTES.md).
 """
 
 from __future__ import annotations
