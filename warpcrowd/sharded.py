@@ -16,7 +16,7 @@ unsharded one with the same seed; each shard on its own is deterministic.
 Success looks like: ``ShardedEnv(cfg, 2).step(a)`` returns the same observation groups and shapes as
 ``WarpCrowdEnv(cfg).step(a)`` (tests/test_sharded.py: equal to its shards run as plain environments), and up
 to ``num_workers`` times the control steps per second on idle cores (measured so far only on a contended
-2-core VM: 1.24x, benchmarks/NOTES.md).
+2-core VM, where the second core was a third to a half stolen: 0.86-1.24x, benchmarks/NOTES.md).
 """
 
 from __future__ import annotations
