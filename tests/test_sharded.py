@@ -42,6 +42,11 @@ def test_sharded_steps_equal_the_plain_envs():
         assert again["depth"].data_ptr() != obs["depth"].data_ptr()      # fresh tensors each step (rsl-rl)
         with pytest.raises(ValueError, match="shape"):
             sharded.step(torch.zeros(2, 3))
+        assert sharded.health_counters()["physics_blowups"] == 0
+        sharded._procs[1].kill()                                         # a worker dies: a clear error
+        sharded._procs[1].join()
+        with pytest.raises(RuntimeError, match="worker process stopped"):
+            sharded.step(torch.zeros(3, 3))
     finally:
         sharded.close()
 

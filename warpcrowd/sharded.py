@@ -129,9 +129,7 @@ class ShardedEnv(VecEnv):
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_actions}), got {tuple(actions.shape)}")
         self._actions.copy_(actions.detach().to("cpu", torch.float32))
-        for conn in self._conns:
-            conn.send("step")
-        logs = [conn.recv() for conn in self._conns]
+        logs = self._ask_all("step")
         # a worker's episode and reward logs are means over its own worlds: weight them by its share of the
         # worlds; the Health/ counters are counts: add them
         log = {}
@@ -143,13 +141,23 @@ class ShardedEnv(VecEnv):
         return self._obs, self._rewards.clone(), self._dones.clone(), {"time_outs": self._time_outs.clone(),
                                                                        "log": log}
 
+    def _ask_all(self, msg: str) -> list:
+        """Send ``msg`` to every worker and collect the replies; a dead worker is an error that names it."""
+        try:
+            for conn in self._conns:
+                conn.send(msg)
+            return [conn.recv() for conn in self._conns]
+        except (EOFError, BrokenPipeError, ConnectionResetError) as e:
+            dead = [(k, p.exitcode) for k, p in enumerate(self._procs) if not p.is_alive()]
+            self.close()
+            raise RuntimeError(f"a CPU worker process stopped (worker, exit code: {dead}); its worlds are lost, "
+                               "restart the run (from its last checkpoint)") from e
+
     def health_counters(self) -> dict:
         """The workers' blow-up, non-finite-action and clamped-spawn counters, added up."""
-        for conn in self._conns:
-            conn.send("health")
         out = {}
-        for conn in self._conns:
-            for k, v in conn.recv().items():
+        for counters in self._ask_all("health"):
+            for k, v in counters.items():
                 out[k] = out.get(k, 0) + v
         return out
 
