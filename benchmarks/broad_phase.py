@@ -38,7 +38,8 @@ def main(argv=None):
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING
-    from benchmarks.throughput import card_info, versions, write_json
+    from benchmarks.throughput import versions, write_json
+    from warpcrowd.device import machine_info
     from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
     from warpcrowd.task import WarpCrowdEnv
 
@@ -65,7 +66,7 @@ def main(argv=None):
             wp.synchronize_device(dev)
             times[bp].append((time.perf_counter() - t) / args.reps)
             counts[bp].append(int(contacts.rigid_contact_count.numpy()[0]))
-    card, driver = card_info()
+    card, driver = machine_info()
     out = {"card": card, "driver": driver, "date": datetime.date.today().isoformat(),
            "command": "python " + " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:]), "versions": versions(),
            "num_envs": env.num_envs, "density": args.density, "max_pedestrians": args.max_pedestrians,

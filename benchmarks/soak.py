@@ -55,7 +55,8 @@ def main(argv=None):
     from tqdm import tqdm
 
     wp.config.log_level = wp.LOG_WARNING
-    from benchmarks.throughput import card_info, write_json
+    from benchmarks.throughput import write_json
+    from warpcrowd.device import machine_info
     from warpcrowd.config import CrowdConfig, WarpCrowdConfig
     from warpcrowd.task import WarpCrowdEnv
 
@@ -122,7 +123,7 @@ def main(argv=None):
     out = {"date": datetime.date.today().isoformat(), "command": "python " + " ".join(sys.argv), "device": dev,
            "num_envs": N, "steps": args.steps, "control_steps": N * args.steps, "density_range": args.density,
            "wall_s": round(wall, 1), "violations": counts, "health": health, "memory": mem}
-    out["card"] = card_info()[0]
+    out["card"] = machine_info()[0]
     print(json.dumps({k: out[k] for k in ("control_steps", "violations", "health", "wall_s")}))
     if len(mem) >= 3:
         growth = mem[-1]["host_rss_mb"] - mem[1]["host_rss_mb"]

@@ -25,13 +25,6 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def card_info():
-    """(card, driver) of this machine: the GPU if one is usable, else the CPU (warpcrowd.device.machine_info)."""
-    from warpcrowd.device import machine_info
-
-    return machine_info()
-
-
 def cpu_times():
     """(steal, total) jiffies of all CPUs from /proc/stat (Linux; None elsewhere): time the hypervisor gave to
     other guests shows up as steal, and a CPU figure measured under steal is not this machine's speed."""
@@ -210,11 +203,11 @@ def main(argv=None):
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING
-    from warpcrowd.device import resolve_device
+    from warpcrowd.device import machine_info, resolve_device
     from warpcrowd.task import WarpCrowdEnv
 
     device = resolve_device(args.device)
-    card, driver = card_info()
+    card, driver = machine_info()
     out = {"card": card, "driver": driver, "date": datetime.date.today().isoformat(),
            "command": "python " + " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:]),
            "versions": versions(), "device": device, "results": []}
