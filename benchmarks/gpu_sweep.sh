@@ -8,7 +8,8 @@ set -u
 dest=$1; budget=$2
 out=/tmp/sweep; mkdir -p $out
 start=$(date +%s)
-tag=$(python3 -c "import torch; print(torch.cuda.get_device_name(0).split()[-1].lower().split('-')[0])" 2>/dev/null || echo gpu)
+# the card's model word ("NVIDIA H100 80GB HBM3" -> h100, "NVIDIA H200" -> h200): the first word with a digit after the vendor
+tag=$(python3 -c "import torch; n=torch.cuda.get_device_name(0).split(); print(next(w for w in n[1:] if any(c.isdigit() for c in w)).lower().split('-')[0])" 2>/dev/null || echo gpu)
 step() {  # step NAME LIMIT_S command...
   local name=$1 limit=$2; shift 2
   if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then return; fi
