@@ -66,7 +66,7 @@ def main(argv=None):
             wp.synchronize_device(dev)
             times[bp].append((time.perf_counter() - t) / args.reps)
             counts[bp].append(int(contacts.rigid_contact_count.numpy()[0]))
-    card, driver = machine_info()
+    card, driver = machine_info(str(dev))
     out = {"card": card, "driver": driver, "date": datetime.date.today().isoformat(),
            "command": "python " + " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:]), "versions": versions(),
            "num_envs": env.num_envs, "density": args.density, "max_pedestrians": args.max_pedestrians,

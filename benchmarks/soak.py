@@ -123,7 +123,7 @@ def main(argv=None):
     out = {"date": datetime.date.today().isoformat(), "command": "python " + " ".join(sys.argv), "device": dev,
            "num_envs": N, "steps": args.steps, "control_steps": N * args.steps, "density_range": args.density,
            "wall_s": round(wall, 1), "violations": counts, "health": health, "memory": mem}
-    out["card"] = machine_info()[0]
+    out["card"] = machine_info(dev)[0]
     print(json.dumps({k: out[k] for k in ("control_steps", "violations", "health", "wall_s")}))
     if len(mem) >= 3:
         growth = mem[-1]["host_rss_mb"] - mem[1]["host_rss_mb"]

@@ -207,7 +207,7 @@ def main(argv=None):
     from warpcrowd.task import WarpCrowdEnv
 
     device = resolve_device(args.device)
-    card, driver = machine_info()
+    card, driver = machine_info(device)           # a --device cpu run on a GPU machine names the CPU
     out = {"card": card, "driver": driver, "date": datetime.date.today().isoformat(),
            "command": "python " + " ".join([os.path.relpath(sys.argv[0])] + sys.argv[1:]),
            "versions": versions(), "device": device, "results": []}
