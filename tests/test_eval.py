@@ -17,6 +17,7 @@ What is checked:
 from __future__ import annotations
 
 import glob
+import copy
 import importlib.util
 import json
 import math
@@ -147,6 +148,22 @@ def test_eval_cli_json_table_and_bit_for_bit(tmp_path, capsys):
 # --------------------------------------------------------------------------- 3. baselines, checkpoints
 
 
+def test_training_differences_names_the_dynamics_a_checkpoint_did_not_see():
+    """eval.py evaluates in the protocol's physics; where that differs from the checkpoint's training config in
+    the dynamics sections it says so, key by key (and stays quiet for the crowd and task the protocol sets)."""
+    evaluate = _load_script("eval")
+    trained = WarpCrowdConfig()
+    same = copy.deepcopy(trained)
+    same.crowd.density_ppm2 = 1.6                       # the protocol's own business: not a difference
+    assert evaluate.training_differences(trained, same) == []
+    assert evaluate.training_differences(None, same) == []
+    other = copy.deepcopy(trained)
+    other.physics.xpbd_iterations = 2
+    other.robot.mass_kg = 50.0
+    assert evaluate.training_differences(trained, other) == ["physics.xpbd_iterations 4 -> 2",
+                                                            "robot.mass_kg 40.0 -> 50.0"]
+
+
 def test_all_baselines_run(small_env):
     env = small_env
     specs = ev.trial_grid(4, 0, len(env.layouts), env.episodes.episodes_per_layout)
@@ -188,6 +205,7 @@ def test_checkpoint_from_a_one_iteration_run_evaluates(tmp_path, small_env):
     with open(out) as f:
         res = json.load(f)
     assert len(res["trials"]) == 4 and res["meta"]["checkpoint_sha256"]
+    assert res["meta"]["differs_from_training"] == []                    # trained and evaluated alike
     assert all(k in res["trials"][0] for k in RECORD_KEYS)
 
     bad = tmp_path / "bad.pt"

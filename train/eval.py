@@ -19,6 +19,7 @@ beside; ``--out`` writes per-trial records, per-bin and per-level summaries and 
 from __future__ import annotations
 
 import argparse
+import copy
 import datetime
 import hashlib
 import os
@@ -79,6 +80,22 @@ def _checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
     return cfg
 
 
+# The config sections that make up the dynamics a policy acts in. The protocol evaluates every policy in the
+# evaluation's own physics (the flags' defaults unless given), so a checkpoint trained otherwise is evaluated
+# in physics it has not seen: said, not silent.
+DYNAMICS_SECTIONS = ("physics", "robot", "pedestrian", "contact")
+
+
+def training_differences(trained: WarpCrowdConfig | None, evaluated: WarpCrowdConfig) -> list[str]:
+    """``"section.key trained -> evaluated"`` for every dynamics setting of the evaluation that differs from the
+    checkpoint's training config (empty when there is none to compare with)."""
+    if trained is None:
+        return []
+    a, b = trained.to_dict(), evaluated.to_dict()
+    return [f"{sec}.{key} {a[sec][key]!r} -> {b[sec][key]!r}"
+            for sec in DYNAMICS_SECTIONS for key in a[sec] if a[sec][key] != b[sec][key]]
+
+
 def _sha256(path: str) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -103,6 +120,7 @@ def main(argv=None):
     if args.checkpoint is not None and not os.path.isfile(args.checkpoint):
         raise ConfigError(f"--checkpoint {args.checkpoint!r}: no such file")
     base = _checkpoint_cfg(args.checkpoint) if args.checkpoint else None
+    trained = copy.deepcopy(base)
     if args.num_envs is None:
         from warpcrowd.device import resolve_device
 
@@ -112,6 +130,10 @@ def main(argv=None):
     if args.episode_length_s is not None:
         cfg.task.episode_length_s = args.episode_length_s
     apply_overrides(cfg, args.set)
+    differences = training_differences(trained, cfg)
+    if differences:
+        print("[warpcrowd] note: evaluated in other dynamics than the checkpoint was trained in (trained -> "
+              "evaluated): " + "; ".join(differences) + ". Pass the flags or --set to match them.", file=sys.stderr)
 
     import numpy as np
     import torch
@@ -165,7 +187,7 @@ def main(argv=None):
             "trial_grid": "trial k: density level LEVEL_ORDER[k % 9]; j = k // 9; layout = j % L; episode = "
                           "default_rng([seed, j]).integers(E); rng_key = default_rng([seed, k, 1]).integers(2**31 - 1)",
             "layouts": [lay.name for lay in env.layouts], "episodes_per_layout": env.episodes.episodes_per_layout,
-            "health": out["health"], "config": cfg.to_dict(),
+            "health": out["health"], "config": cfg.to_dict(), "differs_from_training": differences,
         },
         "paper_table1": ev.PAPER_TABLE1,
         "summary": summary,
