@@ -32,6 +32,8 @@ step profile    200 python $T --num_envs 4096 --density 1.0 --modes sim_depth --
 # kinematic parking isolated on one card: the same points with parked slots solved like walkers
 step parking    150 python $T --num_envs 4096 --density 1.0 --modes sim sim_depth --json $out/throughput_${tag}_parked_kinematic.json
 step noparking  150 python $T --num_envs 4096 --density 1.0 --modes sim sim_depth --set physics.park_kinematic=false --json $out/throughput_${tag}_parked_solved.json
+# the same profile with parked slots solved: which kernels kinematic parking shortens on the GPU (1.06x measured)
+step profilenp  120 python $T --num_envs 4096 --density 1.0 --modes sim_depth --steps 5 --kernel_profile --set physics.park_kinematic=false --json $out/throughput_${tag}_profile_parked_solved.json
 step trainscale 240 python $T --num_envs 256 1024 8192 --density 1.0 --modes train --train_iters 3 --json $out/throughput_${tag}_train_scaling.json
 step density    80 python $T --num_envs 4096 --density 0.0 1.6 --modes sim_depth --json $out/throughput_${tag}_density.json
 step iters      60 python $T --num_envs 4096 --density 1.0 --modes sim_depth --xpbd_iterations 2 --json $out/throughput_${tag}_iters2.json
