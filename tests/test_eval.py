@@ -43,10 +43,10 @@ RECORD_KEYS = ("density", "seed", "trial", "layout", "success", "reached_goal", 
                "contacts", "time_in_contact_s", "impulse_Ns", "path_length_m", "min_distance_m", "failure_cause",
                "contact", "p95_force_N", "region_force_ratio", "max_simultaneous_contacts", "freezing_rate",
                "path_length_ratio", "intrusion_time_s", "jerk_rms_mps3", "violation_initiator", "robot_approach_mps",
-               "person_approach_mps", "robot_speed_at_violation_mps")
+               "person_approach_mps", "robot_speed_at_violation_mps", "hit_person")
 SUMMARY_KEYS = ("success", "time_mean_s", "time_std_s", "goal_rate", "n", "contact_rate", "failure_causes",
                 "freezing_rate_mean", "p95_force_mean_N", "region_force_ratio_max", "jerk_rms_mean_mps3",
-                "violation_initiator", "robot_speed_at_violation_mean_mps")
+                "violation_initiator", "robot_speed_at_violation_mean_mps", "violation_hit_person")
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -352,6 +352,31 @@ def test_failure_attribution_on_constructed_inputs(rig_geom):
     assert not ev.commanded_stop_or_reversal(np.tile([[0.24, 0.0]], (10, 1)), vel, 1.2)
     assert not ev.commanded_stop_or_reversal(np.tile([[-0.5, 0.0]], (10, 1)), np.zeros((10, 2)), 1.2)
     assert ev.classify_failure(False, False) == "sensing" and ev.classify_failure(True, False) == "other"
+
+
+def test_hit_person_is_the_crowd_class_of_whoever_took_the_force():
+    """A crowd of inattentive walkers only (the reset kernel draws the flags from the crowd config): the blind
+    path follower drives at 0.8 m/s through it at 1.6 p/m^2, and every violation names that class; trials
+    without one name none.
+    Attentive walkers give way to it and standing people are rarely on its path, so those two classes are
+    checked on the flags."""
+    expected = "inattentive"
+    from warpcrowd.task import WarpCrowdEnv
+
+    cfg = WarpCrowdConfig(num_envs=4, device="cpu")
+    cfg.crowd.max_pedestrians, cfg.scene.num_layouts, cfg.scene.layout_seed = 8, 4, 1
+    cfg.crowd.standing_fraction, cfg.crowd.inattentive_fraction = 0.0, 1.0
+    cfg.task.episode_length_s = 4.0
+    cfg.validate()
+    env = WarpCrowdEnv(cfg)
+    specs = [s for s in ev.trial_grid(36, 0, len(env.layouts), env.episodes.episodes_per_layout)
+             if s.density_ppm2 == 1.6][:4]
+    recs = ev.evaluate(env, make_baseline("follow", env), specs, progress=False)["trials"]
+    hit = [r["hit_person"] for r in recs if r["violation"]]
+    assert hit and set(hit) == {expected}, hit
+    assert all(r["hit_person"] is None for r in recs if not r["violation"])
+    assert ev.summarize(recs)["violation_hit_person"][expected] == len(hit)
+    assert [ev.person_class(f) for f in (0, 1, 2, 3)] == ["attentive", "standing", "inattentive", "standing"]
 
 
 def test_contact_approach_names_who_closed_the_gap():

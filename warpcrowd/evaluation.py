@@ -24,7 +24,8 @@ peak_force_N, p95_force_N, contacts, contact, time_in_contact_s, impulse_Ns, reg
 max_simultaneous_contacts, freezing_rate, path_length_m, path_length_ratio, min_distance_m,
 intrusion_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s, and for violations
 violation_initiator, robot_approach_mps, person_approach_mps, robot_speed_at_violation_mps
-(:func:`contact_approach`).
+(:func:`contact_approach`) and hit_person (``attentive`` / ``inattentive`` / ``standing``: the crowd-model class
+of the person who took the violating force, :func:`person_class`).
 
 Failure attribution for trials with a violation (:func:`classify_failure`): ``sensing`` when the body part
 that took the violating force had no sample point inside any camera's frustum at the control step before
@@ -47,6 +48,7 @@ import warp as wp
 from tensordict import TensorDict
 
 from kernels.contact import REGION_NAMES, REGION_PAIN_THRESHOLD_N
+from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
 from warpcrowd.baselines import PathGeometry
 from warpcrowd.sensors import CameraRig, camera_pose
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
@@ -358,6 +360,14 @@ def attribute_failure(*, region: int, ped_q_before: np.ndarray, ped_q_at: np.nda
             "part_seen": seen, "stop_or_reversal": stop}
 
 
+def person_class(flags: int) -> str:
+    """Crowd-model class of a person from its flags: ``standing`` (keeps its place; checked first),
+    ``inattentive`` (walks without reacting to the robot) or ``attentive`` (walks and gives way to it)."""
+    if flags & FLAG_STANDING:
+        return "standing"
+    return "inattentive" if flags & FLAG_INATTENTIVE else "attentive"
+
+
 def contact_approach(robot_xy, robot_vel, ped_xy_prev, ped_xy, dt: float) -> dict:
     """Who closed the gap just before a violation: the robot's and the person's speed toward each other.
 
@@ -545,7 +555,8 @@ class _EvalContext:
         blowup = torch.zeros(N, dtype=torch.bool, device=dev)
         reached = torch.zeros(N, dtype=torch.bool, device=dev)
         viol_step = torch.full((N,), -1, dtype=torch.long, device=dev)
-        viol_ped, viol_region = zi(), zi()
+        viol_ped, viol_region, viol_flags = zi(), zi(), zi()
+        flags = wp.to_torch(w.ped_flags).long()                     # set at reset, fixed over an episode
         # the last LOOKBACK + 1 states (ring by step), and the violated person's bodies over them
         K = self.lookback + 1
         ring = q0[None].repeat(K, 1, 1)
@@ -597,6 +608,7 @@ class _EvalContext:
                 hist = ring[:, bodies.reshape(-1)].view(K, N, 3, 7)[order].permute(1, 0, 2, 3)  # (N, K, 3, 7)
                 cap_hist = torch.where(first[:, None, None, None], hist, cap_hist)
                 viol_ped = torch.where(first, pp, viol_ped)
+                viol_flags = torch.where(first, flags.gather(1, pp[:, None])[:, 0], viol_flags)
                 viol_region = torch.where(first, wp.to_torch(w.peak_region).long(), viol_region)
                 viol_step = torch.where(first, torch.full_like(viol_step, s), viol_step)
                 violated |= viol
@@ -618,7 +630,7 @@ class _EvalContext:
             acc_peak=acc_peak, acc_imp=acc_imp, acc_contact_steps=acc_contact_steps, acc_onsets=acc_onsets,
             acc_maxsim=acc_maxsim, acc_region=acc_region, acc_min=acc_min, acc_intr=acc_intr,
             acc_freeze=acc_freeze, violated=violated, blowup=blowup, reached=reached, viol_step=viol_step,
-            viol_ped=viol_ped, viol_region=viol_region, cap_hist=cap_hist).items()}
+            viol_ped=viol_ped, viol_region=viol_region, viol_flags=viol_flags, cap_hist=cap_hist).items()}
         recs = [self._record(spec, i, host, num_peds[i]) for i, spec in enumerate(wave)]
         example = None
         if ex_slot is not None:
@@ -673,7 +685,7 @@ class _EvalContext:
             "jerk_rms_mps3": jerk_rms,
             "failure_cause": None, "failure_part": None, "hit_part_last_seen_s": None,
             "violation_initiator": None, "robot_approach_mps": None, "person_approach_mps": None,
-            "robot_speed_at_violation_mps": None,
+            "robot_speed_at_violation_mps": None, "hit_person": None,
         }
         if violated and not blow:
             fa = self._attribute(i, h)
@@ -683,6 +695,7 @@ class _EvalContext:
             rec["violation_initiator"] = ap["initiator"]
             rec["robot_approach_mps"], rec["person_approach_mps"] = ap["robot_approach_mps"], ap["person_approach_mps"]
             rec["robot_speed_at_violation_mps"] = ap["robot_speed_mps"]
+            rec["hit_person"] = person_class(int(h["viol_flags"][i]))
         return rec
 
     def _astar_reference_m(self, spec: TrialSpec) -> float:
@@ -792,6 +805,9 @@ def summarize(records: Sequence[dict]) -> dict:
         # who closed the gap just before each violation (contact_approach)
         "violation_initiator": {k: sum(1 for r in viol if r.get("violation_initiator") == k) for k in ("robot", "person")},
         "robot_speed_at_violation_mean_mps": _mean([r.get("robot_speed_at_violation_mps") for r in viol]),
+        # the crowd-model class of the person who took each violating force (person_class)
+        "violation_hit_person": {k: sum(1 for r in viol if r.get("hit_person") == k)
+                                 for k in ("attentive", "inattentive", "standing")},
         "contact_rate": len(contact) / n,
         "contacts_mean": _mean([r["contacts"] for r in records]),
         "time_in_contact_mean_s": _mean([r["time_in_contact_s"] for r in records]),
