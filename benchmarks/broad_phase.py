@@ -39,8 +39,8 @@ def main(argv=None):
 
     wp.config.log_level = wp.LOG_WARNING
     from benchmarks.throughput import versions, write_json
-    from warpcrowd.device import machine_info
     from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
+    from warpcrowd.device import machine_info
     from warpcrowd.task import WarpCrowdEnv
 
     cfg = WarpCrowdConfig(num_envs=args.num_envs, device=args.device, scene=SceneConfig(num_layouts=16),

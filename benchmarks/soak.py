@@ -56,8 +56,8 @@ def main(argv=None):
 
     wp.config.log_level = wp.LOG_WARNING
     from benchmarks.throughput import write_json
-    from warpcrowd.device import machine_info
     from warpcrowd.config import CrowdConfig, WarpCrowdConfig
+    from warpcrowd.device import machine_info
     from warpcrowd.task import WarpCrowdEnv
 
     cfg = WarpCrowdConfig(num_envs=args.num_envs, device=args.device, seed=args.seed,

@@ -204,7 +204,7 @@ def main(argv=None):
 
     wp.config.log_level = wp.LOG_WARNING
     from warpcrowd.device import machine_info, resolve_device
-    from warpcrowd.task import WarpCrowdEnv
+    from warpcrowd.task import make_env
 
     device = resolve_device(args.device)
     card, driver = machine_info(device)           # a --device cpu run on a GPU machine names the CPU
@@ -221,12 +221,7 @@ def main(argv=None):
         cfg.train.mixed_precision = learner in ("bf16", "bf16_compile")
         apply_overrides(cfg, args.set)                # validates
         t0 = time.perf_counter()
-        if args.cpu_workers > 1:
-            from warpcrowd.sharded import ShardedEnv
-
-            env = ShardedEnv(cfg, args.cpu_workers, render_depth=(mode != "sim"))
-        else:
-            env = WarpCrowdEnv(cfg, render_depth=(mode != "sim"))
+        env = make_env(cfg, render_depth=(mode != "sim"), cpu_workers=args.cpu_workers)
         build_s = time.perf_counter() - t0
         rec = {"mode": mode, "num_envs": n, "density": rho, "max_pedestrians": peds,
                "xpbd_iterations": iters, "build_s": round(build_s, 2)}
@@ -257,8 +252,7 @@ def main(argv=None):
         rec["health"] = env.health_counters()
         print(json.dumps(rec), flush=True)
         out["results"].append(rec)
-        if hasattr(env, "close"):
-            env.close()
+        env.close()
         del env
         import gc
         gc.collect()

@@ -88,21 +88,18 @@ def main(argv=None):
 
     from warpcrowd.checkpoint import WarpCrowdRunner
     from warpcrowd.policy import export_policy, make_runner_cfg
-    from warpcrowd.task import WarpCrowdEnv
+    from warpcrowd.task import make_env
 
     torch.manual_seed(cfg.seed)
     log_dir = args.log_dir or os.path.join("logs", time.strftime("%Y-%m-%d_%H-%M-%S"))
     if plan is not None and not plan.is_main:
         log_dir = None                                # rank 0 alone logs and writes checkpoints
     t0 = time.perf_counter()
+    env = make_env(cfg, cpu_workers=args.cpu_workers)    # checks the count and the device
     if args.cpu_workers != 1:
-        from warpcrowd.sharded import ShardedEnv
-
-        env = ShardedEnv(cfg, args.cpu_workers)       # checks the count and the device
         print(f"[warpcrowd] {cfg.num_envs} worlds in {args.cpu_workers} CPU processes {env.sizes}; "
               f"set-up {time.perf_counter() - t0:.1f} s", flush=True)
     else:
-        env = WarpCrowdEnv(cfg)
         print(f"[warpcrowd] {cfg.num_envs} worlds on {env.device}; {len(env.layouts)} hallways; "
               f"A* episode table {env.planning_time_s:.2f} s; set-up {time.perf_counter() - t0:.1f} s", flush=True)
     runner_cfg = make_runner_cfg(cfg.train)
@@ -147,8 +144,7 @@ def main(argv=None):
     print(f"[warpcrowd] {todo} iterations, {todo * steps_per_it:,} control steps in {wall:.1f} s "
           f"({todo * steps_per_it / max(wall, 1e-9):,.0f} steps/s); checkpoint {final}")
     print(f"[warpcrowd] health: {env.health_counters()}")
-    if hasattr(env, "close"):                         # the CPU worker processes
-        env.close()
+    env.close()                                       # the CPU worker processes, if any
     if not args.no_export:
         paths = export_policy(runner, os.path.join(log_dir, "exported"))
         print(f"[warpcrowd] exported {paths}")

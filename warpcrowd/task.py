@@ -362,6 +362,10 @@ class WarpCrowdEnv(VecEnv):
     def unwrapped(self):
         return self
 
+    def close(self) -> None:
+        """Nothing to release (the Warp arrays go with the object); here so that every environment
+        ``make_env`` returns, this one and :class:`warpcrowd.sharded.ShardedEnv`, closes the same way."""
+
     def health_counters(self) -> dict:
         """Host copies of the device counters (a sync; for logs and reports, not the hot path)."""
         w = self.world
@@ -369,7 +373,13 @@ class WarpCrowdEnv(VecEnv):
                 "spawn_clamped": int(w.spawn_clamped.numpy()[0])}
 
 
-def make_env(cfg: WarpCrowdConfig) -> WarpCrowdEnv:
-    return WarpCrowdEnv(cfg)
+def make_env(cfg: WarpCrowdConfig, render_depth: bool = True, cpu_workers: int = 1) -> VecEnv:
+    """The task's environment: one ``WarpCrowdEnv``, or with ``cpu_workers != 1`` the worlds split over that
+    many CPU processes (``ShardedEnv``, which checks the count and the device)."""
+    if cpu_workers != 1:
+        from warpcrowd.sharded import ShardedEnv
+
+        return ShardedEnv(cfg, cpu_workers, render_depth=render_depth)
+    return WarpCrowdEnv(cfg, render_depth=render_depth)
 
 
