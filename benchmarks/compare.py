@@ -1,0 +1,58 @@
+"""Paired comparison of two methods' 360-trial evaluations, bin by bin (warpcrowd/stats.py).
+
+    python benchmarks/compare.py --a benchmarks/results/eval/policy_h200_5m_{cpu360,seed1_cpu360}.json \
+        --b benchmarks/results/eval/baseline_social_force_{cpu360,seed1_cpu360}.json
+
+Each file is one evaluation at one trial seed; A's and B's files are paired trial by trial on (seed, trial),
+so give both methods the same seeds. Prints a markdown table; --out writes the numbers as JSON.
+"""
+import argparse
+import json
+import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+from warpcrowd import stats  # noqa: E402
+
+
+def load(paths):
+    trials, names = [], set()
+    for p in paths:
+        d = json.load(open(p))
+        trials += d["trials"]
+        names.add(d["meta"].get("method", p))
+    seeds = [t["seed"] for t in trials]
+    if len(set(zip(seeds, (t["trial"] for t in trials)))) != len(trials):
+        raise SystemExit(f"the same (seed, trial) appears twice in {list(paths)}: one file per trial seed")
+    return trials, " + ".join(sorted(names))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--a", nargs="+", required=True, help="method A's eval JSONs, one per trial seed")
+    ap.add_argument("--b", nargs="+", required=True, help="method B's eval JSONs, the same trial seeds")
+    ap.add_argument("--key", default="success", choices=["success", "reached_goal", "violation", "contact"],
+                    help="the per-trial boolean to compare (default: success)")
+    ap.add_argument("--out", help="write the comparison as JSON here")
+    args = ap.parse_args(argv)
+    ta, na = load(args.a)
+    tb, nb = load(args.b)
+    try:
+        res = stats.compare(ta, tb, key=args.key)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}")
+    print(f"A = {na}, B = {nb}; {args.key}, paired on (seed, trial)\n")
+    print("| bin | trials (seeds) | A | B | A - B [95 % CI] | won by A only / B only | McNemar p |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for b, r in res.items():
+        lo, hi = r["ci95"]
+        print(f"| {b} | {r['n']} ({','.join(map(str, r['seeds']))}) | {100 * r['a']:.1f} % | {100 * r['b']:.1f} % | "
+              f"{100 * r['diff']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] | {r['a_only']} / {r['b_only']} | "
+              f"{r['mcnemar_p']:.3f} |")
+    if args.out:
+        json.dump({"a": args.a, "b": args.b, "key": args.key, "bins": res}, open(args.out, "w"), indent=1)
+    return res
+
+
+if __name__ == "__main__":
+    main()
