@@ -27,6 +27,10 @@ def load(paths):
     return trials, " + ".join(sorted(names))
 
 
+def _p(p):
+    return f"{p:.3f}" if p >= 0.001 else "< 0.001"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--a", nargs="+", required=True, help="method A's eval JSONs, one per trial seed")
@@ -48,7 +52,7 @@ def main(argv=None):
         lo, hi = r["ci95"]
         print(f"| {b} | {r['n']} ({','.join(map(str, r['seeds']))}) | {100 * r['a']:.1f} % | {100 * r['b']:.1f} % | "
               f"{100 * r['diff']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] | {r['a_only']} / {r['b_only']} | "
-              f"{r['mcnemar_p']:.3f} |")
+              f"{_p(r['mcnemar_p'])} |")
     if args.out:
         json.dump({"a": args.a, "b": args.b, "key": args.key, "bins": res}, open(args.out, "w"), indent=1)
     return res
