@@ -33,9 +33,9 @@ wp.config.log_level = wp.LOG_WARNING
 from warpcrowd import evaluation as ev  # noqa: E402
 from warpcrowd.baselines import BASELINES, PathGeometry, make_baseline  # noqa: E402
 from warpcrowd.checkpoint import CheckpointError  # noqa: E402
-from warpcrowd.config import CameraConfig, PedestrianBodyConfig, WarpCrowdConfig  # noqa: E402
+from warpcrowd.config import CameraConfig, ConfigError, PedestrianBodyConfig, WarpCrowdConfig  # noqa: E402
 from warpcrowd.sensors import CameraRig  # noqa: E402
-from warpcrowd.world import PedestrianGeometry  # noqa: E402
+from warpcrowd.world import PED_FOOTPRINT_RADIUS_M, PedestrianGeometry  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMALL = ["--device", "cpu", "--num_envs", "4", "--max_pedestrians", "8", "--num_layouts", "4", "--no_progress"]
@@ -264,6 +264,79 @@ def test_freeze_never_moves_while_a_person_stands_in_front(small_env):
     assert float(torch.linalg.norm(pose[0, :2] - start)) < 0.02
     # the empty worlds beside it do drive
     assert float(torch.linalg.norm(vel[1, :2])) > 0.5
+
+
+# ------------------------------------------------------------------------------------------ 4b. dwa
+
+
+def test_dwa_rollout_is_the_acceleration_limited_ramp(small_env):
+    """From rest to 1.2 m/s at 1.5 m/s^2: x = a t^2 / 2 until t = 0.8 s, then 0.48 m + 1.2 (t - 0.8)."""
+    dwa = make_baseline("dwa", small_env)
+    xy, v = torch.zeros(1, 2), torch.zeros(1, 2)
+    vc = torch.tensor([[[1.2, 0.0], [0.0, 0.0]]])
+    traj = dwa.rollout(xy, v, vc)                                   # (1, 2, T, 2)
+    t = dwa.t
+    expect = torch.where(t <= 0.8, 0.75 * t * t, 0.48 + 1.2 * (t - 0.8))
+    assert torch.allclose(traj[0, 0, :, 0], expect, atol=1e-5) and torch.all(traj[0, 0, :, 1].abs() < 1e-6)
+    assert torch.all(traj[0, 1] == 0)                               # standing still stays put
+    # moving at 1 m/s along y and told to stop: v^2 / (2 a) = 1 / 3 m, then rest
+    traj = dwa.rollout(xy, torch.tensor([[0.0, 1.0]]), torch.zeros(1, 1, 2))
+    assert float(traj[0, 0, -1, 1]) == pytest.approx(1.0 / 3.0, abs=1e-5)
+
+
+def test_dwa_drives_at_top_speed_when_alone_and_leaves_the_line_of_an_oncoming_walker(small_env, monkeypatch):
+    env = small_env
+    dwa = make_baseline("dwa", env)
+    pose, vel, heading, _ = dwa.target()
+    N = env.num_envs
+    P = 2
+    e = torch.stack([torch.cos(heading), torch.sin(heading)], -1)
+    ped_xy = torch.zeros(N, P, 2)
+    ped_v = torch.zeros(N, P, 2)
+    nobody = torch.zeros(N, P, dtype=torch.bool)
+    monkeypatch.setattr(env, "pedestrian_state", lambda: (ped_xy, ped_v, nobody))
+    pose0 = pose.clone()
+    a = dwa()
+    speed = (a[:, 0] + 1.0) / 2.0 * dwa.v_max
+    # alone: top speed along the pursuit heading (unless a wall is within reach of the rollout)
+    assert float(speed.max()) == pytest.approx(dwa.v_max, abs=1e-5)
+    # a walker 2.5 m ahead on that line, walking at 1.34 m/s straight at the robot (1.5 s to contact if the
+    # robot stood still: time enough to step aside at 1.5 m/s^2; from 1.2 m it would not be)
+    ped_xy[:, 0] = pose0[:, :2] + 2.5 * e
+    ped_v[:, 0] = -1.34 * e
+    someone = nobody.clone()
+    someone[:, 0] = True
+    monkeypatch.setattr(env, "pedestrian_state", lambda: (ped_xy, ped_v, someone))
+    a = dwa()
+    speed = (a[:, 0] + 1.0) / 2.0 * dwa.v_max
+    theta = pose0[:, 2] + math.pi * a[:, 1]
+    chosen = torch.stack([speed * torch.cos(theta), speed * torch.sin(theta)], -1)[:, None, :]
+    straight = (dwa.v_max * e)[:, None, :]
+
+    def min_gap(vc):
+        traj = dwa.rollout(pose0[:, :2], vel[:, :2], vc)[:, 0]          # (N, T, 2)
+        p = ped_xy[:, 0, None, :] + ped_v[:, 0, None, :] * dwa.t[None, :, None]
+        return (torch.linalg.norm(traj - p, dim=-1) - dwa.robot_radius - PED_FOOTPRINT_RADIUS_M).amin(-1)
+
+    assert torch.all(min_gap(straight) < 0.0)                        # driving on would hit the walker
+    assert torch.all(min_gap(chosen) > 0.0)                          # what it chose passes the walker
+
+
+def test_baseline_parameters_are_checked(small_env):
+    with pytest.raises(ValueError, match="margin_m=-1 outside the allowed range"):
+        make_baseline("dwa", small_env, margin_m=-1)
+    with pytest.raises(ValueError, match="no parameter 'margin'.*margin_m"):
+        make_baseline("dwa", small_env, margin=0.5)
+    with pytest.raises(ValueError, match="speeds_mps=2.0 outside"):
+        make_baseline("dwa", small_env, speeds_mps=[0.5, 2.0])
+    assert make_baseline("follow", small_env, cruise_speed_mps=0.5).cruise == 0.5
+    evaluate = _load_script("eval")
+    assert evaluate.parse_baseline_params("dwa", ["margin_m=0.6", "speeds_mps=[0.3,0.6]"]) == {
+        "margin_m": 0.6, "speeds_mps": [0.3, 0.6]}
+    for args, msg in (((None, ["margin_m=1"]), "needs --baseline"), (("dwa", ["margin_m"]), "KEY=VALUE"),
+                      (("dwa", ["wings=2"]), "no such parameter"), (("dwa", ["margin_m=wide"]), "not JSON")):
+        with pytest.raises(ConfigError, match=msg):
+            evaluate.parse_baseline_params(*args)
 
 
 # ------------------------------------------------------------------------------------------ 5. follow

@@ -22,6 +22,7 @@ import argparse
 import copy
 import datetime
 import hashlib
+import json
 import os
 import shlex
 import subprocess
@@ -32,6 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from warpcrowd.cli import (StrictParser, add_common_args, add_set_arg, apply_overrides, config_from_args,  # noqa: E402
                            run_main)
+from warpcrowd.baselines import BASELINES  # noqa: E402
 from warpcrowd.config import ConfigError, WarpCrowdConfig  # noqa: E402
 
 EVAL_LAYOUT_SEED = 1          # held-out hallways (training generates its set with layout seed 0)
@@ -44,8 +46,11 @@ def parse(argv=None):
     p.set_defaults(layout_seed=EVAL_LAYOUT_SEED)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", type=str, help="warpcrowd checkpoint (model_<it>.pt) or exported policy.pt")
-    src.add_argument("--baseline", type=str, choices=("freeze", "follow", "social_force"),
+    src.add_argument("--baseline", type=str, choices=BASELINES,
                      help="reference controller instead of a policy (warpcrowd/baselines.py)")
+    p.add_argument("--baseline_param", type=str, action="append", default=[], metavar="KEY=VALUE",
+                   help="a baseline's parameter, e.g. --baseline_param margin_m=0.6 (repeatable; values as JSON; "
+                        "warpcrowd.baselines.baseline_params lists them)")
     p.add_argument("--trials", type=int, default=360, help="number of trials (paper: 360), spread over 9 levels")
     p.add_argument("--out", type=str, default=None, help="write results JSON here")
     p.add_argument("--plots", type=str, default=None, help="write PNG plots into this folder")
@@ -56,6 +61,30 @@ def parse(argv=None):
                         "(default: the first trial at 1.0 p/m^2)")
     p.add_argument("--no_progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
+
+
+def parse_baseline_params(baseline: str | None, items: list[str]) -> dict:
+    """``--baseline_param KEY=VALUE`` items as keyword arguments of the baseline (values parsed as JSON)."""
+    if items and baseline is None:
+        raise ConfigError("--baseline_param needs --baseline (a checkpoint has no parameters to set)")
+    if not items:
+        return {}
+    from warpcrowd.baselines import baseline_params
+
+    allowed = baseline_params(baseline)
+    out = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--baseline_param {item!r}: expected KEY=VALUE, e.g. margin_m=0.6")
+        if key not in allowed:
+            raise ConfigError(f"--baseline_param {key!r}: baseline {baseline} has no such parameter; "
+                              f"allowed {sorted(allowed)}")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            raise ConfigError(f"--baseline_param {item!r}: the value is not JSON (a number or a list)") from None
+    return out
 
 
 def _checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
@@ -119,6 +148,7 @@ def main(argv=None):
         raise ConfigError(f"--trials={args.trials} is out of range; allowed >= 1")
     if args.checkpoint is not None and not os.path.isfile(args.checkpoint):
         raise ConfigError(f"--checkpoint {args.checkpoint!r}: no such file")
+    bparams = parse_baseline_params(args.baseline, args.baseline_param)
     base = _checkpoint_cfg(args.checkpoint) if args.checkpoint else None
     trained = copy.deepcopy(base)
     if args.num_envs is None:
@@ -153,8 +183,12 @@ def main(argv=None):
         policy = ev.load_policy(args.checkpoint, env)
         method = f"checkpoint:{os.path.basename(args.checkpoint)}"
     else:
-        policy = make_baseline(args.baseline, env)
-        method = f"baseline:{args.baseline}"
+        try:
+            policy = make_baseline(args.baseline, env, **bparams)
+        except ValueError as e:
+            raise ConfigError(f"--baseline_param: {e}") from None
+        method = f"baseline:{args.baseline}" + (
+            "(" + ", ".join(f"{k}={v}" for k, v in sorted(bparams.items())) + ")" if bparams else "")
     example = args.example_trial
     if example is None:
         example = next((s.trial for s in specs if abs(s.density_ppm2 - 1.0) < 1e-9), specs[0].trial)
@@ -179,7 +213,7 @@ def main(argv=None):
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "device": str(env.device), "card": machine_info(str(env.device))[0], "versions": ev.versions(),
             "git_commit": _git_commit(),
-            "method": method, "checkpoint": args.checkpoint,
+            "method": method, "checkpoint": args.checkpoint, "baseline_params": bparams,
             "checkpoint_sha256": _sha256(args.checkpoint) if args.checkpoint else None,
             "seed": cfg.seed, "num_trials": len(specs), "num_envs": cfg.num_envs,
             "density_levels_ppm2": list(ev.DENSITY_LEVELS_PPM2),

@@ -35,7 +35,8 @@ import warp as wp  # noqa: E402
 
 wp.config.log_level = wp.LOG_WARNING                   # no per-module load lines (Warp 1.19 has no config.quiet)
 
-BASELINE_NAMES = ("freeze", "follow", "social_force")
+from warpcrowd.baselines import BASELINES as BASELINE_NAMES  # noqa: E402
+
 VIEWERS = ("viser", "rerun", "gl", "null")
 # what each live viewer needs beyond newton (module to import, pip requirement)
 VIEWER_DEPS = {"viser": [("viser", "'viser>=1.1.1'")], "rerun": [("rerun", "rerun-sdk")],

@@ -42,13 +42,23 @@ from tensordict import TensorDict
 
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
 
-BASELINES: tuple[str, ...] = ("follow", "freeze", "social_force")
+BASELINES: tuple[str, ...] = ("follow", "freeze", "social_force", "dwa")
 CRUISE_SPEED_MPS = 0.8        # below the robot's 1.2 m/s top speed and a pedestrian's 1.34 m/s
 LOOKAHEAD_M = 0.6             # pure-pursuit distance along the path [m]
 FREEZE_DISTANCE_M = 1.0       # stop when a person is this close (rim to footprint) ...
 FREEZE_CONE_DEG = 45.0        # ... within this half-angle of the direction of travel
 SF_PEOPLE_RANGE_M = 3.0       # same cut-offs as kernels/crowd.py
 SF_WALL_RANGE_M = 2.0
+# dwa: candidate speeds [m/s] x headings around the pursuit direction, rolled out over the horizon
+DWA_SPEEDS_MPS = (0.3, 0.6, 0.9, 1.2)
+DWA_HEADINGS = 16
+DWA_HORIZON_S = 1.5
+DWA_STEPS = 10                # rollout points over the horizon
+DWA_MARGIN_M = 0.4            # clearance (rim to footprint) below which a predicted pass costs
+DWA_WALL_MARGIN_M = 0.1
+DWA_URGENCY_S = 0.5           # a predicted touch at t costs 1 / (1 + t / this)
+DWA_PEOPLE_WEIGHT = 4.0       # [m of progress] traded for one unit of people cost
+DWA_WALL_WEIGHT = 4.0
 
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
@@ -122,10 +132,35 @@ def velocity_to_actions(speed: torch.Tensor, heading: torch.Tensor, yaw: torch.T
     return torch.stack([a0, a1, a2], dim=1)
 
 
+def box_signed_distance(xy: torch.Tensor, box_pose: torch.Tensor, box_half: torch.Tensor):
+    """Signed distance [m] (N, K, B) from points ``xy`` (N, K, 2) to every box footprint of their world (the
+    oriented rectangles ``box_pose`` (N, B, 3) = cx, cy, yaw and ``box_half`` (N, B, 3) = hx, hy, hz; hx <= 0
+    marks an empty slot, whose distance is meaningless), negative inside; and the world-frame outward normal
+    (nx, ny) (N, K, B) each: away from the closest point outside, along the axis of least penetration inside."""
+    bp, bh = box_pose[:, None], box_half[:, None]
+    cs, sn = torch.cos(bp[..., 2]), torch.sin(bp[..., 2])
+    dx, dy = xy[..., 0, None] - bp[..., 0], xy[..., 1, None] - bp[..., 1]
+    lx, ly = cs * dx + sn * dy, -sn * dx + cs * dy
+    hx, hy = bh[..., 0], bh[..., 1]
+    qx, qy = torch.maximum(torch.minimum(lx, hx), -hx), torch.maximum(torch.minimum(ly, hy), -hy)
+    ex, ey = lx - qx, ly - qy
+    outside = torch.sqrt(ex * ex + ey * ey)
+    ax, ay = lx.abs() - hx, ly.abs() - hy
+    inside = torch.minimum(torch.maximum(ax, ay), torch.zeros_like(ax))
+    sd = torch.where(outside > 0, outside, inside)
+    nlx = torch.where(outside > 1e-6, ex / outside.clamp(min=1e-6),
+                      torch.where(ax > ay, torch.sign(lx), torch.zeros_like(lx)))
+    nly = torch.where(outside > 1e-6, ey / outside.clamp(min=1e-6),
+                      torch.where(ax > ay, torch.zeros_like(ly), torch.sign(ly)))
+    return sd, (cs * nlx - sn * nly, sn * nlx + cs * nly)
+
+
 class _PathFollower:
     """Shared pieces: the pursuit target and heading of every world."""
 
     def __init__(self, env, cruise_speed_mps: float = CRUISE_SPEED_MPS, lookahead_m: float = LOOKAHEAD_M):
+        _check_param(type(self).__name__, "cruise_speed_mps", cruise_speed_mps, 0.0, 5.0)
+        _check_param(type(self).__name__, "lookahead_m", lookahead_m, 0.05, 10.0)
         self.env = env
         self.geom = PathGeometry(env)
         self.v_max = float(env.cfg.robot.max_speed_mps)
@@ -157,6 +192,8 @@ class FreezeBaseline(_PathFollower):
 
     def __init__(self, env, safety_distance_m: float = FREEZE_DISTANCE_M, cone_deg: float = FREEZE_CONE_DEG, **kw):
         super().__init__(env, **kw)
+        _check_param("freeze", "safety_distance_m", safety_distance_m, 0.0, 10.0)
+        _check_param("freeze", "cone_deg", cone_deg, 0.0, 180.0)
         self.safety = float(safety_distance_m)
         self.cos_cone = math.cos(math.radians(cone_deg))
 
@@ -208,24 +245,10 @@ class SocialForceBaseline(_PathFollower):
         mag = self.A * torch.exp(overlap / self.B) + self.k_body * overlap.clamp(min=0.0)
         w = self.lam + (1.0 - self.lam) * 0.5 * (1.0 - (e[:, None, :] * n).sum(-1))
         f = f + torch.where(use[..., None], n * (mag * w)[..., None], torch.zeros_like(n)).sum(1)
-        # static boxes: signed distance to the oriented rectangle, normal from its closest point
-        bp, bh = self.box_pose, self.box_half
-        cs, sn = torch.cos(bp[..., 2]), torch.sin(bp[..., 2])
-        dx, dy = xy[:, None, 0] - bp[..., 0], xy[:, None, 1] - bp[..., 1]
-        lx, ly = cs * dx + sn * dy, -sn * dx + cs * dy
-        hx, hy = bh[..., 0], bh[..., 1]
-        qx, qy = torch.maximum(torch.minimum(lx, hx), -hx), torch.maximum(torch.minimum(ly, hy), -hy)
-        ex, ey = lx - qx, ly - qy
-        outside = torch.sqrt(ex * ex + ey * ey)
-        ax, ay = lx.abs() - hx, ly.abs() - hy
-        inside = torch.minimum(torch.maximum(ax, ay), torch.zeros_like(ax))
-        sd = torch.where(outside > 0, outside, inside)
-        # normal: away from the closest point outside; inside, along the axis of least penetration
-        nlx = torch.where(outside > 1e-6, ex / outside.clamp(min=1e-6),
-                          torch.where(ax > ay, torch.sign(lx), torch.zeros_like(lx)))
-        nly = torch.where(outside > 1e-6, ey / outside.clamp(min=1e-6),
-                          torch.where(ax > ay, torch.zeros_like(ly), torch.sign(ly)))
-        nwx, nwy = cs * nlx - sn * nly, sn * nlx + cs * nly
+        # static boxes
+        sd, (nwx, nwy) = box_signed_distance(xy[:, None, :], self.box_pose, self.box_half)
+        sd, nwx, nwy = sd[:, 0], nwx[:, 0], nwy[:, 0]
+        hx = self.box_half[..., 0]
         ov = self.robot_radius - sd
         magw = self.A_w * torch.exp(ov / self.B_w) + self.k_body * ov.clamp(min=0.0)
         usew = (hx > 0) & (sd < SF_WALL_RANGE_M)
@@ -246,9 +269,120 @@ class SocialForceBaseline(_PathFollower):
         return velocity_to_actions(speed, theta, pose[:, 2], self.v_max)
 
 
-def make_baseline(name: str, env) -> Callable[[TensorDict], torch.Tensor]:
-    """The baseline controller ``name`` (one of :data:`BASELINES`) for ``env``; ``policy(obs) -> (N, 3)``."""
-    table = {"follow": FollowBaseline, "freeze": FreezeBaseline, "social_force": SocialForceBaseline}
-    if name not in table:
+class DWABaseline(_PathFollower):
+    """Sampling-based local planner with constant-velocity prediction of every person (privileged).
+
+    The dynamic window approach (Fox, Burgard & Thrun 1997) with people as moving obstacles: each control
+    step, ``DWA_SPEEDS_MPS`` x ``DWA_HEADINGS`` candidate velocities (plus standing still) are rolled out for
+    ``DWA_HORIZON_S``, the robot reaching each at its drive's acceleration limit and every person keeping the
+    velocity it has now; the candidate with the best progress toward the pursuit target, less a cost for
+    coming within ``DWA_MARGIN_M`` of anyone (rim to footprint, larger the sooner and the closer) or of a
+    box, is commanded. It knows every person's position *and velocity*, including those behind it and
+    those no camera sees: not a deployable controller, but a bound on what avoiding people who walk in
+    straight lines can buy in this crowd.
+    """
+
+    def __init__(self, env, speeds_mps=DWA_SPEEDS_MPS, headings: int = DWA_HEADINGS, horizon_s: float = DWA_HORIZON_S,
+                 margin_m: float = DWA_MARGIN_M, urgency_s: float = DWA_URGENCY_S,
+                 people_weight: float = DWA_PEOPLE_WEIGHT, **kw):
+        super().__init__(env, **kw)
+        _check_param("dwa", "headings", headings, 1, 360)
+        _check_param("dwa", "horizon_s", horizon_s, 0.1, 10.0)
+        _check_param("dwa", "margin_m", margin_m, 0.01, 5.0)
+        _check_param("dwa", "urgency_s", urgency_s, 0.01, 100.0)
+        _check_param("dwa", "people_weight", people_weight, 0.0, 1e4)
+        speeds = [float(v) for v in (speeds_mps if isinstance(speeds_mps, (list, tuple)) else [speeds_mps])]
+        for v in speeds:
+            _check_param("dwa", "speeds_mps", v, 0.0, float(env.cfg.robot.max_speed_mps))
+        self.margin, self.urgency, self.w_people = float(margin_m), float(urgency_s), float(people_weight)
+        self.a_max = float(env.cfg.robot.max_accel_mps2)
+        self.box_pose = wp.to_torch(env.world.box_pose)
+        self.box_half = wp.to_torch(env.world.box_half)
+        dev = env.device
+        headings = int(headings)
+        ang = torch.arange(headings, device=dev, dtype=torch.float32) * (2.0 * math.pi / headings)
+        spd = torch.tensor(speeds, device=dev, dtype=torch.float32)
+        # candidate velocities in the frame of the pursuit direction: (K, 2), K = 1 + speeds x headings
+        cand = torch.stack([spd[:, None] * torch.cos(ang), spd[:, None] * torch.sin(ang)], -1).reshape(-1, 2)
+        self.cand_local = torch.cat([torch.zeros(1, 2, device=dev), cand], 0)
+        self.t = torch.arange(1, DWA_STEPS + 1, device=dev, dtype=torch.float32) * (float(horizon_s) / DWA_STEPS)
+
+    def rollout(self, xy, v, vc):
+        """Robot positions (N, K, T, 2) when the velocity ``v`` (N, 2) moves to each candidate ``vc`` (N, K, 2)
+        at the acceleration limit and then holds it."""
+        dv = vc - v[:, None, :]
+        dvn = torch.linalg.norm(dv, dim=-1, keepdim=True).clamp(min=1e-6)         # (N, K, 1)
+        t_acc = dvn / self.a_max                                                   # time to reach it
+        t = self.t[None, None, :, None]                                            # (1, 1, T, 1)
+        ta = torch.minimum(t, t_acc[:, :, None])                                   # (N, K, T, 1)
+        # displacement: v t + (dv / |dv|) (a ta^2 / 2 + a ta (t - ta))
+        u = (dv / dvn)[:, :, None, :]
+        disp = v[:, None, None, :] * t + u * self.a_max * (0.5 * ta * ta + ta * (t - ta))
+        return xy[:, None, None, :] + disp
+
+    def __call__(self, obs: TensorDict | None = None) -> torch.Tensor:
+        pose, vel, heading, _ = self.target()
+        xy, v = pose[:, :2], vel[:, :2]
+        c, s = torch.cos(heading), torch.sin(heading)
+        cl = self.cand_local
+        vc = torch.stack([c[:, None] * cl[:, 0] - s[:, None] * cl[:, 1],
+                          s[:, None] * cl[:, 0] + c[:, None] * cl[:, 1]], -1)      # (N, K, 2) world frame
+        traj = self.rollout(xy, v, vc)                                             # (N, K, T, 2)
+        e = torch.stack([c, s], -1)
+        progress = ((traj[:, :, -1, :] - xy[:, None, :]) * e[:, None, :]).sum(-1)   # (N, K) [m]
+        # people at constant velocity
+        pxy, pv, active = self.env.pedestrian_state()
+        ppos = pxy[:, None, :, :] + pv[:, None, :, :] * self.t[None, :, None, None]  # (N, T, P, 2)
+        gap = torch.linalg.norm(traj[:, :, :, None, :] - ppos[:, None], dim=-1) \
+            - self.robot_radius - PED_FOOTPRINT_RADIUS_M                            # (N, K, T, P)
+        gap = torch.where(active[:, None, None, :], gap, torch.full_like(gap, 1e3))
+        urgency = 1.0 / (1.0 + self.t / self.urgency)                             # sooner costs more
+        near = (self.margin - gap).clamp(min=0.0) / self.margin                    # 0 .. 1 (touching)
+        people_cost = (near.amax(dim=3) * urgency).amax(dim=2)                      # (N, K)
+        # boxes (walls, obstacles): the rim inside a box or closer than the wall margin
+        N, K, T, _ = traj.shape
+        sd, _ = box_signed_distance(traj.reshape(N, K * T, 2), self.box_pose, self.box_half)
+        sd = torch.where(self.box_half[:, None, :, 0] > 0, sd, torch.full_like(sd, 1e3)).amin(-1)
+        wall_cost = ((DWA_WALL_MARGIN_M - (sd - self.robot_radius)).clamp(min=0.0) / DWA_WALL_MARGIN_M)
+        wall_cost = wall_cost.reshape(N, K, T).amax(-1)
+        score = progress - self.w_people * people_cost - DWA_WALL_WEIGHT * wall_cost
+        best = score.argmax(dim=1)
+        vbest = vc[torch.arange(N, device=vc.device), best]
+        speed = torch.linalg.norm(vbest, dim=-1)
+        theta = torch.where(speed > 1e-4, torch.atan2(vbest[:, 1], vbest[:, 0]), heading)
+        return velocity_to_actions(speed, theta, pose[:, 2], self.v_max)
+
+
+def _check_param(baseline: str, name: str, value, lo: float, hi: float):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (lo <= value <= hi):
+        raise ValueError(f"baseline {baseline}: {name}={value!r} outside the allowed range [{lo}, {hi}]")
+
+
+def baseline_params(name: str) -> dict:
+    """The tunable parameters of baseline ``name`` and their defaults (its constructor's keyword arguments)."""
+    import inspect
+
+    out = {}
+    for cls in _TABLE[name].__mro__:
+        if cls is object:
+            continue
+        for p in list(inspect.signature(cls.__init__).parameters.values())[2:]:
+            if p.kind is p.KEYWORD_ONLY or p.kind is p.POSITIONAL_OR_KEYWORD:
+                out.setdefault(p.name, p.default)
+    return out
+
+
+def make_baseline(name: str, env, **params) -> Callable[[TensorDict], torch.Tensor]:
+    """The baseline controller ``name`` (one of :data:`BASELINES`) for ``env``; ``policy(obs) -> (N, 3)``.
+    ``params`` override its defaults (:func:`baseline_params` lists them; e.g. ``cruise_speed_mps=0.6``)."""
+    if name not in _TABLE:
         raise ValueError(f"unknown baseline {name!r}; allowed {list(BASELINES)}")
-    return table[name](env)
+    allowed = baseline_params(name)
+    unknown = sorted(set(params) - set(allowed))
+    if unknown:
+        raise ValueError(f"baseline {name} has no parameter {unknown[0]!r}; allowed {sorted(allowed)}")
+    return _TABLE[name](env, **params)
+
+
+_TABLE = {"follow": FollowBaseline, "freeze": FreezeBaseline, "social_force": SocialForceBaseline,
+          "dwa": DWABaseline}
