@@ -74,6 +74,30 @@ def test_violation_ends_episode_and_autoresets():
     assert e.episode_length_buf.tolist() == [0, 6]
 
 
+def test_training_log_reports_the_density_actually_spawned():
+    """Two pedestrian slots cannot hold 1 person/m^2 of a hallway: the log's effective density is the two
+    people over the free area, below the drawn 1.0 (and the clamp is counted)."""
+    from warpcrowd.task import WarpCrowdEnv
+
+    cfg = small_cfg(num_envs=2, peds=2, density=1.0)
+    cfg.train.num_steps_per_env = 1                      # flush the episode log every step
+    e = WarpCrowdEnv(cfg)
+    torch_peak = wp.to_torch(e.world.peak_force_N)
+    orig = e.world.simulate
+
+    def simulate_with_violation():                       # end both episodes now (as in the test above)
+        orig()
+        torch_peak[:] = 500.0
+    e.world.simulate = simulate_with_violation
+    area = e.world.layout_free_area_host[e.world.world_layout.numpy()]
+    _, _, dones, extras = e.step(torch.zeros(2, 3))
+    assert dones.tolist() == [1, 1]
+    log = extras["log"]
+    assert float(log["density_ppm2"]) == pytest.approx(1.0)
+    assert float(log["density_effective_ppm2"]) == pytest.approx(float(np.mean(2.0 / area)), rel=1e-5)
+    assert float(log["density_effective_ppm2"]) < 0.5 and float(log["Health/spawn_clamped"]) >= 2
+
+
 def test_nonfinite_actions_are_counted_not_propagated(env):
     a = torch.zeros(4, 3)
     a[0, 0] = float("nan")

@@ -42,7 +42,7 @@ from warpcrowd.world import PED_FOOTPRINT_RADIUS_M, CrowdWorld
 
 NUM_NEAREST = 8
 LOG_KEYS = ("success", "violation", "goal_reached", "timeout", "peak_force_N", "time_to_goal_s",
-            "time_in_contact_s", "impulse_Ns", "density_ppm2", "episode_return")
+            "time_in_contact_s", "impulse_Ns", "density_ppm2", "density_effective_ppm2", "episode_return")
 
 
 def load_layouts(scene_cfg, generate_if_missing: bool = True):
@@ -275,7 +275,8 @@ class WarpCrowdEnv(VecEnv):
         vals = {"success": (~violation).float(), "violation": violation.float(), "goal_reached": reached.float(),
                 "timeout": timeout.float(), "peak_force_N": self.ep["peak_force_N"],
                 "time_in_contact_s": self.ep["contact_s"], "impulse_Ns": self.ep["impulse_Ns"],
-                "density_ppm2": wp.to_torch(self.world.world_density), "episode_return": self.ep["return"]}
+                "density_ppm2": wp.to_torch(self.world.world_density),
+                "density_effective_ppm2": self._effective_density(), "episode_return": self.ep["return"]}
         for k, v in vals.items():
             self._log_sum[k] += (v * d).sum()
             self._log_cnt[k] += d.sum()
@@ -283,6 +284,13 @@ class WarpCrowdEnv(VecEnv):
         rd = (done & reached).float()
         self._log_sum["time_to_goal_s"] += (t * rd).sum()
         self._log_cnt["time_to_goal_s"] += rd.sum()
+
+    def _effective_density(self) -> torch.Tensor:
+        """People actually spawned / free hallway area [1/m^2] (N,): below the drawn density where a world's
+        pedestrian slots (crowd.max_pedestrians) or the spawn lattice ran out (Health/spawn_clamped)."""
+        w = self.world
+        area = wp.to_torch(w.layout_free_area)[wp.to_torch(w.world_layout).long()]
+        return wp.to_torch(w.world_num_peds).float() / area.clamp(min=1e-6)
 
     def _maybe_flush_log(self) -> dict:
         if (self._steps + 1) % self._log_every != 0:
