@@ -7,8 +7,10 @@ Each file is one evaluation at one trial seed; A's and B's files are paired tria
 so give both methods the same seeds. Prints a markdown table; --out writes the numbers as JSON.
 """
 import argparse
+import datetime
 import json
 import pathlib
+import shlex
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
@@ -16,15 +18,17 @@ from warpcrowd import stats  # noqa: E402
 
 
 def load(paths):
-    trials, names = [], set()
+    trials, names, sources = [], set(), []
     for p in paths:
         d = json.load(open(p))
         trials += d["trials"]
-        names.add(d["meta"].get("method", p))
+        m = d["meta"]
+        names.add(m.get("method", p))
+        sources.append({"file": p, **{k: m.get(k) for k in ("method", "seed", "device", "card", "date", "command")}})
     seeds = [t["seed"] for t in trials]
     if len(set(zip(seeds, (t["trial"] for t in trials)))) != len(trials):
         raise SystemExit(f"the same (seed, trial) appears twice in {list(paths)}: one file per trial seed")
-    return trials, " + ".join(sorted(names))
+    return trials, " + ".join(sorted(names)), sources
 
 
 def _p(p):
@@ -39,8 +43,8 @@ def main(argv=None):
                     help="the per-trial boolean to compare (default: success)")
     ap.add_argument("--out", help="write the comparison as JSON here")
     args = ap.parse_args(argv)
-    ta, na = load(args.a)
-    tb, nb = load(args.b)
+    ta, na, sa = load(args.a)
+    tb, nb, sb = load(args.b)
     try:
         res = stats.compare(ta, tb, key=args.key)
     except ValueError as e:
@@ -54,7 +58,10 @@ def main(argv=None):
               f"{100 * r['diff']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] | {r['a_only']} / {r['b_only']} | "
               f"{_p(r['mcnemar_p'])} |")
     if args.out:
-        json.dump({"a": args.a, "b": args.b, "key": args.key, "bins": res}, open(args.out, "w"), indent=1)
+        meta = {"command": "python benchmarks/compare.py " + shlex.join(sys.argv[1:] if argv is None else argv),
+                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "a": sa, "b": sb}    # each input's card, date and command: where the compared numbers were made
+        json.dump({"meta": meta, "a": args.a, "b": args.b, "key": args.key, "bins": res}, open(args.out, "w"), indent=1)
     return res
 
 

@@ -33,7 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from warpcrowd.cli import (StrictParser, add_common_args, add_set_arg, apply_overrides, config_from_args,  # noqa: E402
                            run_main)
-from warpcrowd.baselines import BASELINES  # noqa: E402
+from warpcrowd.baselines import BASELINES, baseline_params  # noqa: E402
 from warpcrowd.config import ConfigError, WarpCrowdConfig  # noqa: E402
 
 EVAL_LAYOUT_SEED = 1          # held-out hallways (training generates its set with layout seed 0)
@@ -69,8 +69,6 @@ def parse_baseline_params(baseline: str | None, items: list[str]) -> dict:
         raise ConfigError("--baseline_param needs --baseline (a checkpoint has no parameters to set)")
     if not items:
         return {}
-    from warpcrowd.baselines import baseline_params
-
     allowed = baseline_params(baseline)
     out = {}
     for item in items:

@@ -42,7 +42,6 @@ from tensordict import TensorDict
 
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
 
-BASELINES: tuple[str, ...] = ("follow", "freeze", "social_force", "dwa")
 CRUISE_SPEED_MPS = 0.8        # below the robot's 1.2 m/s top speed and a pedestrian's 1.34 m/s
 LOOKAHEAD_M = 0.6             # pure-pursuit distance along the path [m]
 FREEZE_DISTANCE_M = 1.0       # stop when a person is this close (rim to footprint) ...
@@ -158,9 +157,11 @@ def box_signed_distance(xy: torch.Tensor, box_pose: torch.Tensor, box_half: torc
 class _PathFollower:
     """Shared pieces: the pursuit target and heading of every world."""
 
+    name = ""                 # the baseline's name in BASELINES / --baseline (set by each subclass)
+
     def __init__(self, env, cruise_speed_mps: float = CRUISE_SPEED_MPS, lookahead_m: float = LOOKAHEAD_M):
-        _check_param(type(self).__name__, "cruise_speed_mps", cruise_speed_mps, 0.0, 5.0)
-        _check_param(type(self).__name__, "lookahead_m", lookahead_m, 0.05, 10.0)
+        _check_param(self.name, "cruise_speed_mps", cruise_speed_mps, 0.0, 5.0)
+        _check_param(self.name, "lookahead_m", lookahead_m, 0.05, 10.0)
         self.env = env
         self.geom = PathGeometry(env)
         self.v_max = float(env.cfg.robot.max_speed_mps)
@@ -181,6 +182,8 @@ class _PathFollower:
 class FollowBaseline(_PathFollower):
     """Pure A* path follower at cruise speed, blind to people."""
 
+    name = "follow"
+
     def __call__(self, obs: TensorDict | None = None) -> torch.Tensor:
         pose, _, heading, _ = self.target()
         speed = torch.full_like(heading, self.cruise)
@@ -190,10 +193,12 @@ class FollowBaseline(_PathFollower):
 class FreezeBaseline(_PathFollower):
     """Path follower that stops while anyone is within ``FREEZE_DISTANCE_M`` in the +-45 deg travel cone."""
 
+    name = "freeze"
+
     def __init__(self, env, safety_distance_m: float = FREEZE_DISTANCE_M, cone_deg: float = FREEZE_CONE_DEG, **kw):
         super().__init__(env, **kw)
-        _check_param("freeze", "safety_distance_m", safety_distance_m, 0.0, 10.0)
-        _check_param("freeze", "cone_deg", cone_deg, 0.0, 180.0)
+        _check_param(self.name, "safety_distance_m", safety_distance_m, 0.0, 10.0)
+        _check_param(self.name, "cone_deg", cone_deg, 0.0, 180.0)
         self.safety = float(safety_distance_m)
         self.cos_cone = math.cos(math.radians(cone_deg))
 
@@ -216,6 +221,8 @@ class FreezeBaseline(_PathFollower):
 
 class SocialForceBaseline(_PathFollower):
     """The robot as one more pedestrian of the social force model (see the module docstring)."""
+
+    name = "social_force"
 
     def __init__(self, env, **kw):
         super().__init__(env, **kw)
@@ -282,18 +289,21 @@ class DWABaseline(_PathFollower):
     straight lines can buy in this crowd.
     """
 
+    name = "dwa"
+
     def __init__(self, env, speeds_mps=DWA_SPEEDS_MPS, headings: int = DWA_HEADINGS, horizon_s: float = DWA_HORIZON_S,
                  margin_m: float = DWA_MARGIN_M, urgency_s: float = DWA_URGENCY_S,
                  people_weight: float = DWA_PEOPLE_WEIGHT, **kw):
         super().__init__(env, **kw)
-        _check_param("dwa", "headings", headings, 1, 360)
-        _check_param("dwa", "horizon_s", horizon_s, 0.1, 10.0)
-        _check_param("dwa", "margin_m", margin_m, 0.01, 5.0)
-        _check_param("dwa", "urgency_s", urgency_s, 0.01, 100.0)
-        _check_param("dwa", "people_weight", people_weight, 0.0, 1e4)
-        speeds = [float(v) for v in (speeds_mps if isinstance(speeds_mps, (list, tuple)) else [speeds_mps])]
+        _check_param(self.name, "headings", headings, 1, 360)
+        _check_param(self.name, "horizon_s", horizon_s, 0.1, 10.0)
+        _check_param(self.name, "margin_m", margin_m, 0.01, 5.0)
+        _check_param(self.name, "urgency_s", urgency_s, 0.01, 100.0)
+        _check_param(self.name, "people_weight", people_weight, 0.0, 1e4)
+        speeds = list(speeds_mps) if isinstance(speeds_mps, (list, tuple)) else [speeds_mps]
         for v in speeds:
-            _check_param("dwa", "speeds_mps", v, 0.0, float(env.cfg.robot.max_speed_mps))
+            _check_param(self.name, "speeds_mps", v, 0.0, float(env.cfg.robot.max_speed_mps))
+        speeds = [float(v) for v in speeds]
         self.margin, self.urgency, self.w_people = float(margin_m), float(urgency_s), float(people_weight)
         self.a_max = float(env.cfg.robot.max_accel_mps2)
         self.box_pose = wp.to_torch(env.world.box_pose)
@@ -384,5 +394,5 @@ def make_baseline(name: str, env, **params) -> Callable[[TensorDict], torch.Tens
     return _TABLE[name](env, **params)
 
 
-_TABLE = {"follow": FollowBaseline, "freeze": FreezeBaseline, "social_force": SocialForceBaseline,
-          "dwa": DWABaseline}
+_TABLE = {cls.name: cls for cls in (FollowBaseline, FreezeBaseline, SocialForceBaseline, DWABaseline)}
+BASELINES: tuple[str, ...] = tuple(_TABLE)
