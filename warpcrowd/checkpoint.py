@@ -289,6 +289,9 @@ class WarpCrowdRunner(OnPolicyRunner):
             "runner_cfg": _plain(self.cfg),
             "versions": {"torch": torch.__version__, "rsl_rl": getattr(rsl_rl, "__version__", "5.5.1")},
         }
+        constraint = getattr(self.env, "constraint", None)
+        if constraint is not None and constraint.enabled:     # the Lagrange multiplier, for --resume
+            out["constraint_multiplier"] = constraint.state()
         if infos:
             out["user"] = infos
         return _plain(out)  # weights_only-loadable: plain builtins only
@@ -353,4 +356,11 @@ class WarpCrowdRunner(OnPolicyRunner):
             raise CheckpointError(f"checkpoint {os.fspath(path)!r}: {type(e).__name__}: {e}") from e
         if load_iteration:
             self.current_learning_iteration = int(loaded["iter"])
+        constraint = getattr(self.env, "constraint", None)
+        if constraint is not None and constraint.enabled and isinstance(infos, dict) \
+                and "constraint_multiplier" in infos:
+            try:
+                constraint.load_state(float(infos["constraint_multiplier"]))
+            except (TypeError, ValueError) as e:
+                raise CheckpointError(f"checkpoint {os.fspath(path)!r}: {e}") from e
         return loaded.get("infos")

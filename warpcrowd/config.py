@@ -300,6 +300,26 @@ class RewardConfig(_Validated):
 
 
 @dataclass
+class ConstraintConfig(_Validated):
+    """The violation penalty as a Lagrange multiplier (warpcrowd/constraint.py; off while ``multiplier_lr`` is 0).
+
+    Constrained RL in its plainest form (PPO-Lagrangian with one critic; Altman 1999, Ray et al. 2019): the
+    episode's violation probability is kept at or below ``violation_rate``. After every rollout the multiplier
+    lambda takes a projected gradient step on the dual, lambda <- clip(lambda + lr * (rate - target), 0, max),
+    with ``rate`` the share of the rollout's finished episodes that ended in a violation; the violating step
+    then costs ``reward.violation - lambda``. lambda is saved in every checkpoint and restored on ``--resume``."""
+
+    violation_rate: float = 0.05          # target share of episodes ending in a violation (the constraint)
+    multiplier_lr: float = 0.0            # reward units per unit of (rate - target), per rollout (0 = off)
+    multiplier_max: float = 100.0         # cap on lambda [reward units]: keeps returns and the critic bounded
+
+    def validate(self):
+        _check("constraint.violation_rate", self.violation_rate, 0.0, 1.0)
+        _check("constraint.multiplier_lr", self.multiplier_lr, 0.0, 1e3)
+        _check("constraint.multiplier_max", self.multiplier_max, 0.0, 1e4)
+
+
+@dataclass
 class RandomizationConfig(_Validated):
     """Domain randomisation, drawn per world at every reset (all off by default; the paper has none)."""
 
@@ -389,6 +409,7 @@ class WarpCrowdConfig(_Validated):
     task: TaskConfig = field(default_factory=TaskConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    constraint: ConstraintConfig = field(default_factory=ConstraintConfig)
 
     def validate(self):
         _check("num_envs", self.num_envs, 1, 1 << 20, integer=True)
@@ -430,4 +451,4 @@ class WarpCrowdConfig(_Validated):
 _SUBCONFIGS = {"scene": SceneConfig, "pedestrian": PedestrianBodyConfig, "crowd": CrowdConfig,
                "robot": RobotConfig, "camera": CameraConfig, "physics": PhysicsConfig,
                "contact": ContactConfig, "reward": RewardConfig, "task": TaskConfig, "train": TrainConfig,
-               "randomization": RandomizationConfig}
+               "randomization": RandomizationConfig, "constraint": ConstraintConfig}

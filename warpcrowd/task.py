@@ -34,6 +34,7 @@ from tensordict import TensorDict
 
 from rsl_rl.env import VecEnv
 from warpcrowd import rewards as reward_terms
+from warpcrowd.constraint import ViolationMultiplier
 from warpcrowd.config import WarpCrowdConfig
 from warpcrowd.device import resolve_device
 from warpcrowd.planner import build_episode_table
@@ -124,7 +125,9 @@ class WarpCrowdEnv(VecEnv):
         self._log_cnt = {k: torch.zeros((), device=dev) for k in LOG_KEYS}
         self._log_every = cfg.train.num_steps_per_env
         self._steps = 0
-        self.reward_names = reward_terms.active_terms(cfg.reward)
+        self.constraint = ViolationMultiplier(cfg.constraint, dev)   # off unless constraint.multiplier_lr > 0
+        self.reward_names = reward_terms.active_terms(cfg.reward) + (["violation_multiplier"]
+                                                                     if self.constraint.enabled else [])
         self._reward_sum = {k: torch.zeros((), device=dev) for k in self.reward_names}
         all_mask = torch.ones(N, dtype=torch.int32, device=dev)
         self._reset_worlds(all_mask)
@@ -245,6 +248,9 @@ class WarpCrowdEnv(VecEnv):
                                        actions=self.actions, prev_actions=self.prev_actions,
                                        closing_speed_mps=closing)
         rew, terms = reward_terms.compute(cfg.reward, ctx)
+        if self.constraint.enabled:
+            terms["violation_multiplier"] = self.constraint.penalty(violation)
+            rew = rew + terms["violation_multiplier"]
         rew = torch.where(blowup, torch.zeros_like(rew), rew)
         self.progress_m = torch.maximum(self.progress_m, s)
         self.prev_actions = self.actions
@@ -301,6 +307,10 @@ class WarpCrowdEnv(VecEnv):
         out["Health/physics_blowups"] = wp.to_torch(w.blowup_count)[0].float()
         out["Health/nonfinite_actions"] = wp.to_torch(w.bad_action_count)[0].float()
         out["Health/spawn_clamped"] = wp.to_torch(w.spawn_clamped)[0].float()
+        if self.constraint.enabled:                   # the dual step, from this rollout's finished episodes
+            self.constraint.update(self._log_sum["violation"], self._log_cnt["violation"])
+            out["Constraint/multiplier"] = self.constraint.value.clone()
+            out["Constraint/violation_rate_target"] = torch.tensor(self.cfg.constraint.violation_rate)
         for k in LOG_KEYS:
             self._log_sum[k].zero_()
             self._log_cnt[k].zero_()
