@@ -34,8 +34,8 @@ from tensordict import TensorDict
 
 from rsl_rl.env import VecEnv
 from warpcrowd import rewards as reward_terms
-from warpcrowd.constraint import ViolationMultiplier
 from warpcrowd.config import WarpCrowdConfig
+from warpcrowd.constraint import ViolationMultiplier
 from warpcrowd.device import resolve_device
 from warpcrowd.planner import build_episode_table
 from warpcrowd.sensors import AuxLabels, DepthSensor
