@@ -39,21 +39,26 @@ def test_off_by_default_and_bad_values_name_the_field():
     assert not m.enabled and m.state() == 0.0
     with pytest.raises(ConfigError, match=r"constraint.multiplier_lr=-1.0 is out of range; allowed \[0.0, 1000.0\]"):
         ConstraintConfig(multiplier_lr=-1.0)
+    with pytest.raises(ConfigError, match="constraint.normalize_reward must be true or false"):
+        ConstraintConfig(normalize_reward=1)
     with pytest.raises(ConfigError, match="constraint.violation_rate"):
         ConstraintConfig(violation_rate=1.5)
     with pytest.raises(ValueError, match="multiplier_max"):
         ViolationMultiplier(ConstraintConfig(multiplier_lr=1.0, multiplier_max=10.0), "cpu").load_state(11.0)
 
 
-def test_violating_step_costs_the_multiplier_and_the_rollout_steps_it():
+@pytest.mark.parametrize("normalize", [False, True])
+def test_violating_step_costs_the_multiplier_and_the_rollout_steps_it(normalize):
     """lambda = 5 before a step in which world 0 of 2 takes 500 N: its reward is lower by 10 (reward.violation)
-    + 5 (lambda) than the other world's, the log shows the mean multiplier term (-5 / 2), and the dual step
-    from that rollout (1 violation in 1 finished episode) is 5 + lr (1 - target)."""
+    + 5 (lambda) than the other world's, or by 15 / (1 + 5) with ``normalize_reward``; the log shows the mean
+    multiplier term (-5 / 2), and the dual step from that rollout (1 violation in 1 finished episode) is
+    5 + lr (1 - target)."""
     from warpcrowd.task import WarpCrowdEnv
 
     cfg = WarpCrowdConfig(num_envs=2, device="cpu", scene=SceneConfig(num_layouts=3),
                           crowd=CrowdConfig(max_pedestrians=4, density_ppm2=0.0),
-                          constraint=ConstraintConfig(violation_rate=0.05, multiplier_lr=2.0))
+                          constraint=ConstraintConfig(violation_rate=0.05, multiplier_lr=2.0,
+                                                      normalize_reward=normalize))
     cfg.train.num_steps_per_env = 1                      # one step = one rollout: the dual step every step
     e = WarpCrowdEnv(cfg)
     e.constraint.load_state(5.0)
@@ -66,7 +71,8 @@ def test_violating_step_costs_the_multiplier_and_the_rollout_steps_it():
     e.world.simulate = simulate_with_violation
     _, rew, dones, extras = e.step(torch.zeros(2, 3))
     assert dones.tolist() == [1, 0]
-    assert float(rew[1] - rew[0]) == pytest.approx(15.0, abs=0.3)   # the rest of both rewards ~0 at rest
+    expected = 15.0 / 6.0 if normalize else 15.0
+    assert float(rew[1] - rew[0]) == pytest.approx(expected, abs=0.3 / (6.0 if normalize else 1.0))
     log = extras["log"]
     assert float(log["Reward/violation_multiplier"]) == pytest.approx(-2.5)
     assert float(log["Constraint/multiplier"]) == pytest.approx(5.0 + 2.0 * (1.0 - 0.05))

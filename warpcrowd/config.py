@@ -312,8 +312,12 @@ class ConstraintConfig(_Validated):
     violation_rate: float = 0.05          # target share of episodes ending in a violation (the constraint)
     multiplier_lr: float = 0.0            # reward units per unit of (rate - target), per rollout (0 = off)
     multiplier_max: float = 100.0         # cap on lambda [reward units]: keeps returns and the critic bounded
+    normalize_reward: bool = False        # scale each step's reward by 1 / (1 + lambda) (Stooke, Achiam & Abbeel
+                                          # 2020): returns keep the unconstrained task's scale as lambda grows
 
     def validate(self):
+        if not isinstance(self.normalize_reward, bool):
+            raise ConfigError(f"constraint.normalize_reward must be true or false, got {self.normalize_reward!r}")
         _check("constraint.violation_rate", self.violation_rate, 0.0, 1.0)
         _check("constraint.multiplier_lr", self.multiplier_lr, 0.0, 1e3)
         _check("constraint.multiplier_max", self.multiplier_max, 0.0, 1e4)

@@ -33,6 +33,12 @@ class ViolationMultiplier:
         """(N,) the extra reward of this step: -lambda where a violation ended the episode, else 0."""
         return -self.value * violation.float()
 
+    def scale(self, reward: torch.Tensor) -> torch.Tensor:
+        """The step's total reward, divided by 1 + lambda where ``constraint.normalize_reward`` is set (the PID
+        Lagrangian's normalisation, Stooke et al. 2020: max (R - lambda C) / (1 + lambda) has the same optimum
+        for a fixed lambda and keeps the critic's targets on one scale while lambda moves)."""
+        return reward / (1.0 + self.value) if self.cfg.normalize_reward else reward
+
     def update(self, violations: torch.Tensor, episodes: torch.Tensor) -> None:
         """Dual step from one rollout: ``violations`` of ``episodes`` finished episodes (0-d tensors). A rollout
         in which no episode finished leaves lambda unchanged."""

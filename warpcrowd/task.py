@@ -250,7 +250,7 @@ class WarpCrowdEnv(VecEnv):
         rew, terms = reward_terms.compute(cfg.reward, ctx)
         if self.constraint.enabled:
             terms["violation_multiplier"] = self.constraint.penalty(violation)
-            rew = rew + terms["violation_multiplier"]
+            rew = self.constraint.scale(rew + terms["violation_multiplier"])
         rew = torch.where(blowup, torch.zeros_like(rew), rew)
         self.progress_m = torch.maximum(self.progress_m, s)
         self.prev_actions = self.actions
