@@ -315,6 +315,10 @@ class ConstraintConfig(_Validated):
     normalize_reward: bool = False        # scale each step's reward by 1 / (1 + lambda) (Stooke, Achiam & Abbeel
                                           # 2020): returns keep the unconstrained task's scale as lambda grows
 
+    @property
+    def enabled(self) -> bool:
+        return self.multiplier_lr > 0.0
+
     def validate(self):
         if not isinstance(self.normalize_reward, bool):
             raise ConfigError(f"constraint.normalize_reward must be true or false, got {self.normalize_reward!r}")

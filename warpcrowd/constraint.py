@@ -26,7 +26,7 @@ class ViolationMultiplier:
 
     def __init__(self, cfg, device):
         self.cfg = cfg
-        self.enabled = cfg.multiplier_lr > 0.0
+        self.enabled = cfg.enabled
         self.value = torch.zeros((), device=device)
 
     def penalty(self, violation: torch.Tensor) -> torch.Tensor:

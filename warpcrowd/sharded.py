@@ -79,7 +79,7 @@ class ShardedEnv(VecEnv):
                               "process already runs every world in parallel")
         if not 1 <= num_workers <= cfg.num_envs:
             raise ConfigError(f"cpu_workers={num_workers} is out of range; allowed 1 to num_envs={cfg.num_envs}")
-        if cfg.constraint.multiplier_lr > 0.0 and num_workers > 1:
+        if cfg.constraint.enabled and num_workers > 1:
             raise ConfigError(f"constraint.multiplier_lr={cfg.constraint.multiplier_lr} needs cpu_workers=1 (got "
                               f"{num_workers}): the Lagrange multiplier is one value over all worlds")
         self.cfg, self.device, self.num_envs, self.num_actions = cfg, "cpu", cfg.num_envs, 3

@@ -310,7 +310,6 @@ class WarpCrowdEnv(VecEnv):
         if self.constraint.enabled:                   # the dual step, from this rollout's finished episodes
             self.constraint.update(self._log_sum["violation"], self._log_cnt["violation"])
             out["Constraint/multiplier"] = self.constraint.value.clone()
-            out["Constraint/violation_rate_target"] = torch.tensor(self.cfg.constraint.violation_rate)
         for k in LOG_KEYS:
             self._log_sum[k].zero_()
             self._log_cnt[k].zero_()
