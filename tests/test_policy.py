@@ -180,6 +180,20 @@ def test_runner_cfg_shape_and_models():
         make_runner_cfg(TrainConfig(), obs_groups_actor=("depth", "aux_targets"))
 
 
+def test_privileged_actor_reads_the_privileged_group():
+    cfg = small_cfg(privileged_actor=True)
+    assert cfg["obs_groups"]["actor"] == ["depth", "state", "waypoints", "contact", "privileged"]
+    runner = make_runner(env=SyntheticNavEnv(height=30, width=40, history=3, privileged_dim=20), cfg=cfg)
+    actor = runner.alg.actor
+    assert actor.obs_dim == 9 + 10 + 6 + 20
+    obs = runner.env.get_observations()
+    other = obs.clone()
+    other["privileged"] = other["privileged"] + 1.0
+    with torch.no_grad():
+        assert not torch.allclose(actor(obs), actor(other))   # the privileged input reaches the actions
+    with pytest.raises(Exception, match="train.privileged_actor"):
+        TrainConfig(privileged_actor="yes").validate()
+
 def test_image_only_set_does_not_crash_normalizer():
     env = SyntheticNavEnv()
     cfg = small_cfg()

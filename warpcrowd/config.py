@@ -385,6 +385,9 @@ class TrainConfig(_Validated):
     lam: float = 0.95
     save_interval: int = 50
     mixed_precision: bool = False
+    # The actor also reads the critic's privileged group (the nearest people's positions and velocities in the
+    # robot frame, all around): a teacher / upper bound on what better sensing could give, not deployable.
+    privileged_actor: bool = False
 
     def validate(self):
         _check("train.max_steps", self.max_steps, 1, 10**12, integer=True)
@@ -397,6 +400,8 @@ class TrainConfig(_Validated):
         _check("train.gamma", self.gamma, 0.0, 1.0)
         _check("train.lam", self.lam, 0.0, 1.0)
         _check("train.save_interval", self.save_interval, 1, 10**6, integer=True)
+        if not isinstance(self.privileged_actor, bool):
+            raise ConfigError(f"train.privileged_actor={self.privileged_actor!r} must be true or false")
 
 
 @dataclass

@@ -432,7 +432,7 @@ class PPOAux(PPO):
 
 def make_runner_cfg(
     train_cfg: TrainConfig,
-    obs_groups_actor: Sequence[str] = ACTOR_GROUPS,
+    obs_groups_actor: Sequence[str] | None = None,
     obs_groups_critic: Sequence[str] = CRITIC_GROUPS,
     *,
     run_name: str = "warpcrowd",
@@ -449,10 +449,13 @@ def make_runner_cfg(
     Group names only; their dimensions are read from the environment's first observation TensorDict when
     the runner builds the models. ``aux_targets`` must not be in either set (the critic could use it as a
     privileged input, but by default it sees only the ``privileged`` group on top of the actor's inputs).
+    ``obs_groups_actor`` defaults to ``ACTOR_GROUPS``, plus ``privileged`` with ``train_cfg.privileged_actor``.
     """
     if not isinstance(train_cfg, TrainConfig):
         raise TypeError(f"train_cfg must be a TrainConfig, got {type(train_cfg).__name__}")
     train_cfg.validate()
+    if obs_groups_actor is None:
+        obs_groups_actor = ACTOR_GROUPS + (("privileged",) if train_cfg.privileged_actor else ())
     if AUX_TARGETS_KEY in obs_groups_actor:
         raise ValueError(f"{AUX_TARGETS_KEY!r} is a label, not an actor input")
     if not (0.0 < init_std < 10.0):
