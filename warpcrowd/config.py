@@ -328,6 +328,41 @@ class ConstraintConfig(_Validated):
 
 
 @dataclass
+class ShieldConfig(_Validated):
+    """Speed and separation monitoring on the robot's own depth cameras (warpcrowd/shield.py; off by default,
+    the paper has none): a safety layer between any controller and the drive.
+
+    Every control step the commanded velocity is scaled down (direction kept) until its speed toward every
+    obstacle point of the depth history is at most sqrt(v_c^2 + 2 a (s - s_0)^+) at separation s (ISO/TS 15066
+    speed and separation monitoring with a power-and-force-limited contact speed v_c), and to ``blind_speed_mps``
+    when the commanded direction is outside every camera's horizontal field of view."""
+
+    enabled: bool = False
+    contact_speed_mps: float = 0.45       # v_c: ISO/TS 15066 Annex A transient contact speed F / sqrt(mu k):
+                                          # 130 N / sqrt(26 kg x 2857 N/m) = 0.48 m/s (whole-body reduced mass)
+    blind_speed_mps: float = 0.45         # top speed in a direction no camera sees
+    braking_accel_mps2: float = 1.5       # a: deceleration assumed when braking (robot.max_accel_mps2's default)
+    person_speed_mps: float = 1.0         # v_h: a person's assumed speed toward the robot; s_0 = v_h (age + T)
+    min_height_m: float = 0.05            # depth points between these heights are obstacles (floor excluded)
+    max_height_m: float = 1.9
+    pixel_stride: int = 2                 # every n-th row and column of each frame
+
+    def validate(self):
+        if not isinstance(self.enabled, bool):
+            raise ConfigError(f"shield.enabled must be true or false, got {self.enabled!r}")
+        _check("shield.contact_speed_mps", self.contact_speed_mps, 0.0, 5.0)
+        _check("shield.blind_speed_mps", self.blind_speed_mps, 0.0, 5.0)
+        _check("shield.braking_accel_mps2", self.braking_accel_mps2, 0.0, 50.0, lo_open=True)
+        _check("shield.person_speed_mps", self.person_speed_mps, 0.0, 5.0)
+        _check("shield.min_height_m", self.min_height_m, 0.0, 3.0)
+        _check("shield.max_height_m", self.max_height_m, 0.0, 3.0)
+        if self.max_height_m <= self.min_height_m:
+            raise ConfigError(f"shield.max_height_m={self.max_height_m} must be above shield.min_height_m="
+                              f"{self.min_height_m}")
+        _check("shield.pixel_stride", self.pixel_stride, 1, 64, integer=True)
+
+
+@dataclass
 class RandomizationConfig(_Validated):
     """Domain randomisation, drawn per world at every reset (all off by default; the paper has none)."""
 
@@ -423,6 +458,7 @@ class WarpCrowdConfig(_Validated):
     train: TrainConfig = field(default_factory=TrainConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     constraint: ConstraintConfig = field(default_factory=ConstraintConfig)
+    shield: ShieldConfig = field(default_factory=ShieldConfig)
 
     def validate(self):
         _check("num_envs", self.num_envs, 1, 1 << 20, integer=True)
@@ -464,4 +500,5 @@ class WarpCrowdConfig(_Validated):
 _SUBCONFIGS = {"scene": SceneConfig, "pedestrian": PedestrianBodyConfig, "crowd": CrowdConfig,
                "robot": RobotConfig, "camera": CameraConfig, "physics": PhysicsConfig,
                "contact": ContactConfig, "reward": RewardConfig, "task": TaskConfig, "train": TrainConfig,
-               "randomization": RandomizationConfig, "constraint": ConstraintConfig}
+               "randomization": RandomizationConfig, "constraint": ConstraintConfig,
+               "shield": ShieldConfig}

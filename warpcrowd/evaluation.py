@@ -485,6 +485,7 @@ class _EvalContext:
         self.T = int(env.max_episode_length)
         self.R, self.H = float(cfg.robot.radius_m), float(cfg.robot.height_m)
         self.v_max = float(cfg.robot.max_speed_mps)
+        self.shield_on = bool(cfg.shield.enabled)
         self.thr = float(cfg.contact.pain_threshold_N)
         self.goal_radius = float(cfg.task.goal_radius_m)
         self.geom_path = PathGeometry(env)
@@ -549,6 +550,8 @@ class _EvalContext:
         zi = lambda: torch.zeros(N, dtype=torch.long, device=dev)  # noqa: E731
         acc_peak, acc_imp = z(), z()
         acc_contact_steps, acc_onsets, acc_maxsim, acc_intr, acc_freeze = zi(), zi(), zi(), zi(), zi()
+        acc_shield = zi()
+        shield = getattr(env, "shield", None)                       # warpcrowd/shield.py, when enabled
         acc_region = torch.zeros((N, len(REGION_NAMES)), **f32)
         acc_min = torch.full((N,), math.inf, **f32)
         violated = torch.zeros(N, dtype=torch.bool, device=dev)
@@ -598,6 +601,8 @@ class _EvalContext:
                 stopped = torch.linalg.norm(vel, dim=-1) < STOP_SPEED_MPS
                 free = self._free_path(pose[:, :2], ped_xy, active, rows) if P else torch.ones(N, dtype=torch.bool, device=dev)
                 acc_freeze += (use & stopped & free).long()
+                if shield is not None:                              # the command of this step was scaled
+                    acc_shield += (use & (shield.last_scale < 0.999)).long()
                 # first violation: remember who, where, and the states around it
                 viol = use & (peak > self.thr)
                 first = viol & ~violated
@@ -629,7 +634,7 @@ class _EvalContext:
             pose_h=pose_h, vel_h=vel_h, cmd_h=cmd_h, peak_h=peak_h, ncon_h=ncon_h, end_step=end_step,
             acc_peak=acc_peak, acc_imp=acc_imp, acc_contact_steps=acc_contact_steps, acc_onsets=acc_onsets,
             acc_maxsim=acc_maxsim, acc_region=acc_region, acc_min=acc_min, acc_intr=acc_intr,
-            acc_freeze=acc_freeze, violated=violated, blowup=blowup, reached=reached, viol_step=viol_step,
+            acc_freeze=acc_freeze, acc_shield=acc_shield, violated=violated, blowup=blowup, reached=reached, viol_step=viol_step,
             viol_ped=viol_ped, viol_region=viol_region, viol_flags=viol_flags, cap_hist=cap_hist).items()}
         recs = [self._record(spec, i, host, num_peds[i]) for i, spec in enumerate(wave)]
         example = None
@@ -682,6 +687,7 @@ class _EvalContext:
             "intrusion_time_s": int(h["acc_intr"][i]) * dt,
             "freezing_time_s": int(h["acc_freeze"][i]) * dt,
             "freezing_rate": int(h["acc_freeze"][i]) / max(e, 1),
+            "shield_rate": int(h["acc_shield"][i]) / max(e, 1) if self.shield_on else None,
             "jerk_rms_mps3": jerk_rms,
             "failure_cause": None, "failure_part": None, "hit_part_last_seen_s": None,
             "violation_initiator": None, "robot_approach_mps": None, "person_approach_mps": None,
@@ -820,6 +826,7 @@ def summarize(records: Sequence[dict]) -> dict:
         "region_force_ratio_mean": {k: _mean(v) for k, v in region.items()},
         "region_force_ratio_max": {k: max(v) for k, v in region.items()},
         "freezing_rate_mean": _mean([r["freezing_rate"] for r in records]),
+        "shield_rate_mean": _mean([r.get("shield_rate") for r in records]),
         "path_length_ratio_mean": _mean([r["path_length_ratio"] for r in reached]),
         "min_distance_mean_m": _mean([r["min_distance_m"] for r in records]),
         "intrusion_time_mean_s": _mean([r["intrusion_time_s"] for r in records]),

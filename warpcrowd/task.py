@@ -36,6 +36,7 @@ from rsl_rl.env import VecEnv
 from warpcrowd import rewards as reward_terms
 from warpcrowd.config import WarpCrowdConfig
 from warpcrowd.constraint import ViolationMultiplier
+from warpcrowd.shield import SeparationShield
 from warpcrowd.device import resolve_device
 from warpcrowd.planner import build_episode_table
 from warpcrowd.sensors import AuxLabels, DepthSensor
@@ -129,6 +130,10 @@ class WarpCrowdEnv(VecEnv):
         self.reward_names = reward_terms.active_terms(cfg.reward) + (["violation_multiplier"]
                                                                      if self.constraint.enabled else [])
         self._reward_sum = {k: torch.zeros((), device=dev) for k in self.reward_names}
+        if cfg.shield.enabled and not render_depth:
+            raise ValueError("shield.enabled needs the depth camera (render_depth=True): it reads the depth history")
+        self.shield = SeparationShield(cfg, N, dev) if cfg.shield.enabled else None   # off by default
+        self._shield_sum = torch.zeros((), device=dev)
         all_mask = torch.ones(N, dtype=torch.int32, device=dev)
         self._reset_worlds(all_mask)
         self._render_and_label(all_mask)
@@ -193,6 +198,8 @@ class WarpCrowdEnv(VecEnv):
             self.depth.update(self.world.state_0)
             self._rendered_once = True
         pose, _ = self.robot_pose()
+        if self.shield is not None:                   # the pose of the frame just rendered
+            self.shield.observe(pose, reset_mask_i32)
         ped_xy, _, active = self.pedestrian_state()
         self._ped_xy.copy_(ped_xy)
         self.labels.compute(wp.from_torch(pose.contiguous(), dtype=wp.vec3), self.world.box_pose,
@@ -224,6 +231,9 @@ class WarpCrowdEnv(VecEnv):
             late = wp.to_torch(w.action_latency_steps).bool()[:, None]
             a, self._pending_actions = torch.where(late, self._pending_actions, a).contiguous(), a
         w.set_actions(wp.from_torch(a))
+        if self.shield is not None:                   # scales the drive's velocity command in place
+            k = self.shield.apply(wp.to_torch(w.cmd_vel), self.robot_pose()[0], self.depth.history_5d)
+            self._shield_sum += (k < 0.999).float().mean()
         w.simulate()
         self.actions = wp.to_torch(w.actions_clean).clone()
         self.episode_length_buf += 1
@@ -310,6 +320,9 @@ class WarpCrowdEnv(VecEnv):
         if self.constraint.enabled:                   # the dual step, from this rollout's finished episodes
             self.constraint.update(self._log_sum["violation"], self._log_cnt["violation"])
             out["Constraint/multiplier"] = self.constraint.value.clone()
+        if self.shield is not None:                   # share of world-steps whose command the shield scaled
+            out["Shield/active"] = self._shield_sum / self._log_every
+            self._shield_sum.zero_()
         for k in LOG_KEYS:
             self._log_sum[k].zero_()
             self._log_cnt[k].zero_()
