@@ -39,3 +39,34 @@ def test_tb_curves_merges_resumed_event_files_and_thins(tmp_path):
     assert "Not/kept" not in r["curves"]
     with pytest.raises(SystemExit):
         tb.main([str(tmp_path / "empty"), "--out", str(out)])
+
+
+def _variant_lines():
+    import glob
+    for path in sorted(glob.glob(os.path.join(ROOT, "benchmarks", "variants_*.txt"))):
+        for line in open(path):
+            # the recipes, and the commented "not run" ones written as "# name --flag ..."
+            body = line[1:].strip() if line.startswith("# ") and " --" in line and line.split()[1].isidentifier() \
+                and line.split()[2].startswith("--") else line.strip()
+            if body and not body.startswith("#"):
+                name, *flags = body.split()
+                yield pytest.param(flags, id=f"{os.path.basename(path)}:{name}")
+
+
+@pytest.mark.parametrize("flags", list(_variant_lines()))
+def test_every_committed_training_recipe_parses_and_validates(flags):
+    """A typo in a GPU recipe (a flag, a --set key or value, a checkpoint path) fails here, not on the lent card.
+    The flags are split on whitespace, quotes kept, as benchmarks/gpu_train_variants.sh's unquoted $flags are."""
+    import sys
+    sys.path.insert(0, os.path.join(ROOT, "train"))
+    import run as train_run
+
+    from warpcrowd.cli import apply_overrides
+    from warpcrowd.config import WarpCrowdConfig
+
+    args = train_run.parse(flags)
+    cfg = train_run.config_from_args(args)
+    apply_overrides(cfg, args.set)
+    assert isinstance(cfg, WarpCrowdConfig)
+    if args.init_from is not None:
+        assert os.path.isfile(os.path.join(ROOT, args.init_from)), args.init_from
