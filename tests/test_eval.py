@@ -353,6 +353,30 @@ def test_follow_reaches_the_goal_in_an_empty_hallway():
         assert r["contacts"] == 0 and r["min_distance_m"] is None
         # cruise 0.8 m/s: the time is about the reference length / 0.8 plus the start-up
         assert r["time_to_goal_s"] == pytest.approx(r["astar_reference_m"] / 0.8 + 0.3, abs=1.0)
+        assert r["shield_rate"] is None
+
+
+def test_shielded_follow_still_arrives_in_an_empty_hallway_and_reports_its_shield_rate():
+    """The separation shield only ever scales the command down: behind it the follower reaches the same goals
+    no sooner, and each trial reports the share of its steps the shield scaled."""
+    from warpcrowd.task import WarpCrowdEnv
+
+    specs = [ev.TrialSpec(0, 0.0, 0, 0, 11), ev.TrialSpec(1, 0.0, 1, 3, 12)]
+    plain_env = _make_env(num_envs=2, max_peds=1, episode_length_s=15.0)
+    plain = ev.evaluate(plain_env, make_baseline("follow", plain_env), specs, progress=False)["trials"]
+    cfg = WarpCrowdConfig(num_envs=2, device="cpu")
+    cfg.crowd.max_pedestrians, cfg.scene.num_layouts, cfg.scene.layout_seed = 1, 4, 1
+    cfg.task.episode_length_s = 15.0
+    cfg.shield.enabled = True
+    cfg.validate()
+    env = WarpCrowdEnv(cfg)
+    out = ev.evaluate(env, make_baseline("follow", env), specs, progress=False)
+    for r, p in zip(out["trials"], plain):
+        assert r["reached_goal"] and r["success"], r
+        assert r["time_to_goal_s"] >= p["time_to_goal_s"] - 1e-6
+        assert 0.0 <= r["shield_rate"] <= 1.0
+    assert ev.summarize(out["trials"])["shield_rate_mean"] == pytest.approx(
+        np.mean([r["shield_rate"] for r in out["trials"]]))
 
 
 # ------------------------------------------------------------------------------ 6. failure attribution

@@ -602,7 +602,7 @@ class _EvalContext:
                 free = self._free_path(pose[:, :2], ped_xy, active, rows) if P else torch.ones(N, dtype=torch.bool, device=dev)
                 acc_freeze += (use & stopped & free).long()
                 if shield is not None:                              # the command of this step was scaled
-                    acc_shield += (use & (shield.last_scale < 0.999)).long()
+                    acc_shield += (use & shield.last_active).long()
                 # first violation: remember who, where, and the states around it
                 viol = use & (peak > self.thr)
                 first = viol & ~violated
@@ -634,8 +634,8 @@ class _EvalContext:
             pose_h=pose_h, vel_h=vel_h, cmd_h=cmd_h, peak_h=peak_h, ncon_h=ncon_h, end_step=end_step,
             acc_peak=acc_peak, acc_imp=acc_imp, acc_contact_steps=acc_contact_steps, acc_onsets=acc_onsets,
             acc_maxsim=acc_maxsim, acc_region=acc_region, acc_min=acc_min, acc_intr=acc_intr,
-            acc_freeze=acc_freeze, acc_shield=acc_shield, violated=violated, blowup=blowup, reached=reached, viol_step=viol_step,
-            viol_ped=viol_ped, viol_region=viol_region, viol_flags=viol_flags, cap_hist=cap_hist).items()}
+            acc_freeze=acc_freeze, acc_shield=acc_shield, violated=violated, blowup=blowup, reached=reached,
+            viol_step=viol_step, viol_ped=viol_ped, viol_region=viol_region, viol_flags=viol_flags, cap_hist=cap_hist).items()}
         recs = [self._record(spec, i, host, num_peds[i]) for i, spec in enumerate(wave)]
         example = None
         if ex_slot is not None:

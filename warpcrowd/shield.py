@@ -74,6 +74,7 @@ class SeparationShield:
         self._age_s = torch.arange(K - 1, -1, -1, dtype=torch.float32, device=device) * self.step_dt + self.step_dt
         self.poses = torch.zeros((num_worlds, K, 3), device=device)    # robot (x, y, yaw) at each frame
         self.last_scale = torch.ones(num_worlds, device=device)
+        self.last_active = torch.zeros(num_worlds, dtype=torch.bool, device=device)   # scaled this step
 
     def observe(self, pose: torch.Tensor, reset_mask: torch.Tensor | None) -> None:
         """Record the robot pose of the frame just rendered (the depth history shifted by one); worlds in
@@ -123,7 +124,8 @@ class SeparationShield:
         return torch.where(blind, torch.minimum(k, k_blind), k)
 
     def apply(self, cmd_vel_world: torch.Tensor, pose: torch.Tensor, depth_5d: torch.Tensor) -> torch.Tensor:
-        """Scale ``cmd_vel_world`` (N, 2) in place; returns the factors (N,) (also kept as ``last_scale``)."""
+        """Scale ``cmd_vel_world`` (N, 2) in place; returns the factors (N,) (also kept as ``last_scale``, and
+        ``last_active``: the worlds whose command was scaled down by more than 0.1 %)."""
         c, s = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
         v = cmd_vel_world
         v_robot = torch.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], -1)
@@ -131,4 +133,5 @@ class SeparationShield:
         k = self.scale(v_robot, pts, valid, age)
         cmd_vel_world.mul_(k[:, None])
         self.last_scale = k
+        self.last_active = k < 0.999
         return k

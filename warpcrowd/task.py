@@ -36,10 +36,10 @@ from rsl_rl.env import VecEnv
 from warpcrowd import rewards as reward_terms
 from warpcrowd.config import WarpCrowdConfig
 from warpcrowd.constraint import ViolationMultiplier
-from warpcrowd.shield import SeparationShield
 from warpcrowd.device import resolve_device
 from warpcrowd.planner import build_episode_table
 from warpcrowd.sensors import AuxLabels, DepthSensor
+from warpcrowd.shield import SeparationShield
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M, CrowdWorld
 
 NUM_NEAREST = 8
@@ -232,8 +232,8 @@ class WarpCrowdEnv(VecEnv):
             a, self._pending_actions = torch.where(late, self._pending_actions, a).contiguous(), a
         w.set_actions(wp.from_torch(a))
         if self.shield is not None:                   # scales the drive's velocity command in place
-            k = self.shield.apply(wp.to_torch(w.cmd_vel), self.robot_pose()[0], self.depth.history_5d)
-            self._shield_sum += (k < 0.999).float().mean()
+            self.shield.apply(wp.to_torch(w.cmd_vel), self.robot_pose()[0], self.depth.history_5d)
+            self._shield_sum += self.shield.last_active.float().mean()
         w.simulate()
         self.actions = wp.to_torch(w.actions_clean).clone()
         self.episode_length_buf += 1
