@@ -62,6 +62,7 @@ def test_violating_step_costs_the_multiplier_and_the_rollout_steps_it(normalize)
     cfg.train.num_steps_per_env = 1                      # one step = one rollout: the dual step every step
     e = WarpCrowdEnv(cfg)
     e.constraint.load_state(5.0)
+    e._steps = e.max_episode_length                      # past the first episode length (see the next test)
     torch_peak = wp.to_torch(e.world.peak_force_N)
     orig = e.world.simulate
 
@@ -96,3 +97,28 @@ def test_multiplier_is_saved_and_restored_on_resume(tmp_path):
     with pytest.raises(ConfigError, match="cpu_workers=1"):
         from warpcrowd.sharded import ShardedEnv
         ShardedEnv(WarpCrowdConfig(num_envs=2, device="cpu", constraint=ConstraintConfig(multiplier_lr=1.0)), 2)
+
+
+def test_the_dual_step_waits_one_episode_length_after_the_env_starts():
+    """In the first 30 s of a fresh env only episodes shorter than that can finish (nearly all violations), so
+    their rate says little: a violation then leaves lambda where it is, and the same step later moves it."""
+    from warpcrowd.task import WarpCrowdEnv
+
+    cfg = WarpCrowdConfig(num_envs=2, device="cpu", scene=SceneConfig(num_layouts=3),
+                          crowd=CrowdConfig(max_pedestrians=4, density_ppm2=0.0),
+                          constraint=ConstraintConfig(violation_rate=0.05, multiplier_lr=2.0))
+    cfg.train.num_steps_per_env = 1
+    e = WarpCrowdEnv(cfg)
+    e.constraint.load_state(5.0)
+    torch_peak = wp.to_torch(e.world.peak_force_N)
+    orig = e.world.simulate
+
+    def simulate_with_violation():
+        orig()
+        torch_peak[0] = 500.0
+    e.world.simulate = simulate_with_violation
+    _, _, dones, extras = e.step(torch.zeros(2, 3))
+    assert dones.tolist() == [1, 0] and float(extras["log"]["Constraint/multiplier"]) == pytest.approx(5.0)
+    e._steps = e.max_episode_length - 1                  # the flush of the step that completes 30 s
+    _, _, _, extras = e.step(torch.zeros(2, 3))
+    assert float(extras["log"]["Constraint/multiplier"]) == pytest.approx(5.0 + 2.0 * (1.0 - 0.05))

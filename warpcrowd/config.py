@@ -307,7 +307,9 @@ class ConstraintConfig(_Validated):
     episode's violation probability is kept at or below ``violation_rate``. After every rollout the multiplier
     lambda takes a projected gradient step on the dual, lambda <- clip(lambda + lr * (rate - target), 0, max),
     with ``rate`` the share of the rollout's finished episodes that ended in a violation; the violating step
-    then costs ``reward.violation - lambda``. lambda is saved in every checkpoint and restored on ``--resume``."""
+    then costs ``reward.violation - lambda``. The first step waits one episode length after the env starts (the
+    episodes finished before then are the short ones, mostly violations). lambda is saved in every checkpoint and
+    restored on ``--resume``."""
 
     violation_rate: float = 0.05          # target share of episodes ending in a violation (the constraint)
     multiplier_lr: float = 0.0            # reward units per unit of (rate - target), per rollout (0 = off)

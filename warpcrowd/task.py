@@ -318,7 +318,10 @@ class WarpCrowdEnv(VecEnv):
         out["Health/nonfinite_actions"] = wp.to_torch(w.bad_action_count)[0].float()
         out["Health/spawn_clamped"] = wp.to_torch(w.spawn_clamped)[0].float()
         if self.constraint.enabled:                   # the dual step, from this rollout's finished episodes
-            self.constraint.update(self._log_sum["violation"], self._log_cnt["violation"])
+            # until every world could have run a whole episode, the finished ones are the short ones (early
+            # violations): their rate is biased high, so lambda waits one episode length after the env starts
+            if self._steps + 1 >= self.max_episode_length:
+                self.constraint.update(self._log_sum["violation"], self._log_cnt["violation"])
             out["Constraint/multiplier"] = self.constraint.value.clone()
         if self.shield is not None:                   # share of world-steps whose command the shield scaled
             out["Shield/active"] = self._shield_sum / self._log_every
