@@ -304,3 +304,16 @@ def measure_fundamental_diagram(densities, width_m: float = 4.0, length_m: float
     return dict(nominal_ppm2=np.array(dens), local_ppm2=local, speed_mps=speed,
                 weidmann_mps=weidmann_speed_mps(np.maximum(local, 1e-3)),
                 num_peds=world.world_num_peds.numpy().copy(), blowups=int(world.blowup_count.numpy()[0]))
+
+
+def forge_violations(env, worlds, peak_N: float = 500.0) -> None:
+    """From now on every ``env.world.simulate()`` ends with the contact reduction reading ``peak_N`` in the given
+    worlds (a slice or index list), as the kernels would after a violating step: tests of what the task does
+    with a violation (termination, rewards, logs, the constraint) without staging a collision."""
+    peak = wp.to_torch(env.world.peak_force_N)
+    orig = env.world.simulate
+
+    def simulate_with_violation():
+        orig()
+        peak[worlds] = peak_N
+    env.world.simulate = simulate_with_violation

@@ -8,6 +8,7 @@ import pytest
 import torch
 import warp as wp
 
+from physics_fixtures import forge_violations
 from warpcrowd.config import ConfigError, ConstraintConfig, CrowdConfig, SceneConfig, WarpCrowdConfig
 from warpcrowd.constraint import ViolationMultiplier
 
@@ -63,13 +64,7 @@ def test_violating_step_costs_the_multiplier_and_the_rollout_steps_it(normalize)
     e = WarpCrowdEnv(cfg)
     e.constraint.load_state(5.0)
     e._steps = e.max_episode_length                      # past the first episode length (see the next test)
-    torch_peak = wp.to_torch(e.world.peak_force_N)
-    orig = e.world.simulate
-
-    def simulate_with_violation():                       # forge the reduction's output (as in test_task.py)
-        orig()
-        torch_peak[0] = 500.0
-    e.world.simulate = simulate_with_violation
+    forge_violations(e, [0])
     _, rew, dones, extras = e.step(torch.zeros(2, 3))
     assert dones.tolist() == [1, 0]
     expected = 15.0 / 6.0 if normalize else 15.0
@@ -110,13 +105,7 @@ def test_the_dual_step_waits_one_episode_length_after_the_env_starts():
     cfg.train.num_steps_per_env = 1
     e = WarpCrowdEnv(cfg)
     e.constraint.load_state(5.0)
-    torch_peak = wp.to_torch(e.world.peak_force_N)
-    orig = e.world.simulate
-
-    def simulate_with_violation():
-        orig()
-        torch_peak[0] = 500.0
-    e.world.simulate = simulate_with_violation
+    forge_violations(e, [0])
     _, _, dones, extras = e.step(torch.zeros(2, 3))
     assert dones.tolist() == [1, 0] and float(extras["log"]["Constraint/multiplier"]) == pytest.approx(5.0)
     e._steps = e.max_episode_length - 1                  # the flush of the step that completes 30 s

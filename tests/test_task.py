@@ -7,6 +7,7 @@ import pytest
 import torch
 import warp as wp
 
+from physics_fixtures import forge_violations
 from warpcrowd.config import ConfigError, CrowdConfig, SceneConfig, TaskConfig, WarpCrowdConfig
 
 torch.set_num_threads(1)
@@ -59,15 +60,8 @@ def test_violation_ends_episode_and_autoresets():
     from warpcrowd.task import WarpCrowdEnv
 
     e = WarpCrowdEnv(small_cfg(num_envs=2, peds=4, density=0.0))
-    torch_peak = wp.to_torch(e.world.peak_force_N)
     e.episode_length_buf[:] = 5
-    # forge the reduction's output as the kernels would after a violating step (simulate is not re-run)
-    orig = e.world.simulate
-
-    def simulate_with_violation():
-        orig()
-        torch_peak[0] = 500.0
-    e.world.simulate = simulate_with_violation
+    forge_violations(e, [0])                             # the reduction's output after a violating step
     _, _, dones, extras = e.step(torch.zeros(2, 3))
     assert dones.tolist() == [1, 0]
     assert extras["time_outs"].tolist() == [False, False]
@@ -82,13 +76,7 @@ def test_training_log_reports_the_density_actually_spawned():
     cfg = small_cfg(num_envs=2, peds=2, density=1.0)
     cfg.train.num_steps_per_env = 1                      # flush the episode log every step
     e = WarpCrowdEnv(cfg)
-    torch_peak = wp.to_torch(e.world.peak_force_N)
-    orig = e.world.simulate
-
-    def simulate_with_violation():                       # end both episodes now (as in the test above)
-        orig()
-        torch_peak[:] = 500.0
-    e.world.simulate = simulate_with_violation
+    forge_violations(e, slice(None))                     # end both episodes now
     area = e.world.layout_free_area_host[e.world.world_layout.numpy()]
     _, _, dones, extras = e.step(torch.zeros(2, 3))
     assert dones.tolist() == [1, 1]
