@@ -70,3 +70,18 @@ def test_every_committed_training_recipe_parses_and_validates(flags):
     assert isinstance(cfg, WarpCrowdConfig)
     if args.init_from is not None:
         assert os.path.isfile(os.path.join(ROOT, args.init_from)), args.init_from
+
+
+def test_outcome_overlap_against_hand_counts():
+    ov = _load("outcome_overlap")
+    import numpy as np
+    # 3 controllers x 4 trials of one bin: trial 0 all succeed, trial 3 all fail, trials 1-2 one each
+    s = np.array([[1, 1, 0, 0], [1, 0, 1, 0], [1, 0, 0, 0]], dtype=bool)
+    r = ov.overlap(s, np.array([">1.0"] * 4))[">1.0"]
+    assert r["success"] == [0.5, 0.5, 0.25] and r["best"] == 0.5
+    assert r["union"] == 0.75 and r["all_fail"] == 0.25
+    fails = np.array([0, 2, 2, 3])                     # controllers failing each trial
+    assert r["failing_controllers_var"] == pytest.approx(fails.var())
+    assert r["failing_controllers_var_if_independent"] == pytest.approx(0.25 + 0.25 + 0.1875)
+    p = [x for x in ov.pairs(s, np.array([">1.0"] * 4), ["a", "b", "c"]) if x["a"] == "a" and x["b"] == "b"][0]
+    assert (p["a_or_b"], p["a_and_b"]) == (0.75, 0.25)
