@@ -354,6 +354,7 @@ def test_follow_reaches_the_goal_in_an_empty_hallway():
         # cruise 0.8 m/s: the time is about the reference length / 0.8 plus the start-up
         assert r["time_to_goal_s"] == pytest.approx(r["astar_reference_m"] / 0.8 + 0.3, abs=1.0)
         assert r["shield_rate"] is None
+        assert r["blind_motion_rate"] < 0.05             # the follower drives where its camera looks
 
 
 def test_shielded_follow_still_arrives_in_an_empty_hallway_and_reports_its_shield_rate():
@@ -413,6 +414,17 @@ def test_visibility_of_body_parts(rig_geom):
     assert ev.points_in_camera_view(ev.part_sample_points(behind[1], 1, geom, 0.5), (0, 0, math.pi), rig).any()
     pts = ev.part_sample_points(near[1], 1, geom, 0.5)
     assert pts[:, 2].min() >= 0.0 - 1e-9 and pts[:, 2].max() <= 0.5 + 1e-9   # only the robot's height slab
+
+
+def test_blind_motion_is_moving_outside_every_cameras_horizontal_view():
+    yaw = 0.3                                              # the robot's heading in the world
+    rel = np.radians([0.0, 43.0, 44.0, -44.0, 180.0, 180.0])   # motion relative to it; hfov / 2 = 43.5 deg
+    speed = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 0.1])             # the last one too slow to count
+    vel = np.stack([np.cos(yaw + rel), np.sin(yaw + rel)], -1) * speed[:, None]
+    front = ev.blind_motion(vel, np.full(6, yaw), CameraRig(CameraConfig()))
+    assert front.tolist() == [False, False, True, True, True, False]
+    rear = ev.blind_motion(vel, np.full(6, yaw), CameraRig(CameraConfig(extra_cameras=["rear"])))
+    assert rear.tolist() == [False, False, True, True, False, False]
 
 
 def test_hit_part_picks_the_leg_nearest_the_robot(rig_geom):

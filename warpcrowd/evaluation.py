@@ -50,7 +50,7 @@ from tensordict import TensorDict
 from kernels.contact import REGION_NAMES, REGION_PAIN_THRESHOLD_N
 from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
 from warpcrowd.baselines import PathGeometry
-from warpcrowd.sensors import CameraRig, camera_pose
+from warpcrowd.sensors import CameraRig, camera_pose, heading_in_view
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
 
 # ------------------------------------------------------------------------------------------- protocol
@@ -67,6 +67,7 @@ PAPER_TABLE1 = {
 
 # metric constants (docs/metrics.md)
 STOP_SPEED_MPS = 0.05            # "stopped" for the freezing rate
+BLIND_MOTION_MIN_SPEED_MPS = 0.2  # "moving" for the blind-motion rate
 FREE_PATH_LOOKAHEAD_M = 1.0      # free path: no person in the robot-wide corridor this far beyond the rim
 FREE_PATH_SAMPLE_M = 0.1         # corridor centre-line sampling step
 INTIMATE_ZONE_M = 0.45           # Hall's intimate distance, from the robot's surface
@@ -268,6 +269,16 @@ def part_sample_points(part_q: np.ndarray, part: int, geom, slab_height_m: float
     ring = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], -1) * r
     surf = (axis[:, None, :] + ring[None, :, :]).reshape(-1, 3)
     return np.concatenate([axis, surf], axis=0)
+
+
+def blind_motion(vel_xy_world: np.ndarray, yaw_rad: np.ndarray, rig: CameraRig,
+                 min_speed_mps: float = BLIND_MOTION_MIN_SPEED_MPS) -> np.ndarray:
+    """(T,) bool: steps at which the robot moves faster than ``min_speed_mps`` in a direction outside every
+    camera's horizontal field of view (it drives where it does not look)."""
+    v = np.asarray(vel_xy_world, np.float64).reshape(-1, 2)
+    heading = np.arctan2(v[:, 1], v[:, 0]) - np.asarray(yaw_rad, np.float64).reshape(-1)
+    yaws = np.array([m.yaw_offset_rad for m in rig.mounts])
+    return (np.linalg.norm(v, axis=1) > min_speed_mps) & ~heading_in_view(heading, yaws, 0.5 * rig.hfov_rad)
 
 
 def points_in_camera_view(points_world: np.ndarray, robot_pose: Sequence[float], rig: CameraRig) -> np.ndarray:
@@ -688,6 +699,8 @@ class _EvalContext:
             "freezing_time_s": int(h["acc_freeze"][i]) * dt,
             "freezing_rate": int(h["acc_freeze"][i]) / max(e, 1),
             "shield_rate": int(h["acc_shield"][i]) / max(e, 1) if self.shield_on else None,
+            "blind_motion_rate": float(blind_motion(h["vel_h"][1: e + 1, i], h["pose_h"][1: e + 1, i, 2],
+                                                    self.rig).mean()) if e >= 1 else None,
             "jerk_rms_mps3": jerk_rms,
             "failure_cause": None, "failure_part": None, "hit_part_last_seen_s": None,
             "violation_initiator": None, "robot_approach_mps": None, "person_approach_mps": None,
@@ -827,6 +840,7 @@ def summarize(records: Sequence[dict]) -> dict:
         "region_force_ratio_max": {k: max(v) for k, v in region.items()},
         "freezing_rate_mean": _mean([r["freezing_rate"] for r in records]),
         "shield_rate_mean": _mean([r.get("shield_rate") for r in records]),
+        "blind_motion_rate_mean": _mean([r.get("blind_motion_rate") for r in records]),
         "path_length_ratio_mean": _mean([r["path_length_ratio"] for r in reached]),
         "min_distance_mean_m": _mean([r["min_distance_m"] for r in records]),
         "intrusion_time_mean_s": _mean([r["intrusion_time_s"] for r in records]),

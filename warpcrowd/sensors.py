@@ -175,6 +175,15 @@ class CameraRig:
         return np.stack([uu, vv, np.ones_like(uu)], axis=-1)
 
 
+def heading_in_view(heading_rad, camera_yaws_rad, half_hfov_rad: float):
+    """Whether a direction in the robot frame (``heading_rad``, any shape) lies within some camera's horizontal
+    field of view: |wrap(heading - camera yaw)| <= hfov / 2 for a camera yaw in ``camera_yaws_rad`` (C,).
+    numpy or torch alike (both arguments of one kind); used by the shield and by the evaluation's
+    ``blind_motion_rate``."""
+    off = (heading_rad[..., None] - camera_yaws_rad + math.pi) % (2.0 * math.pi) - math.pi
+    return (abs(off) <= half_hfov_rad).any(-1)
+
+
 def camera_pose(robot_x: float, robot_y: float, robot_yaw: float, mount: CameraMount) -> tuple[np.ndarray, np.ndarray]:
     """Host-side camera pose: (position [m], 3x3 rotation with columns right, up, backward) in the world."""
     c, s = math.cos(robot_yaw), math.sin(robot_yaw)

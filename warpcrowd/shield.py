@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from warpcrowd.config import ShieldConfig, WarpCrowdConfig
-from warpcrowd.sensors import CameraRig, camera_axes
+from warpcrowd.sensors import CameraRig, camera_axes, heading_in_view
 
 
 def allowed_closing_speed(separation_m: torch.Tensor, contact_speed_mps: float, braking_accel_mps2: float,
@@ -118,8 +118,7 @@ class SeparationShield:
         k = ratio.min(dim=1).values.clamp(max=1.0)
         speed = torch.linalg.norm(cmd_vel_robot, dim=-1)
         heading = torch.atan2(cmd_vel_robot[:, 1], cmd_vel_robot[:, 0])
-        off = torch.remainder(heading[:, None] - self._cam_yaw[None, :] + math.pi, 2 * math.pi) - math.pi
-        blind = ~(off.abs() <= self._half_hfov).any(dim=1)
+        blind = ~heading_in_view(heading, self._cam_yaw, self._half_hfov)
         k_blind = (cfg.blind_speed_mps / speed.clamp(min=1e-6)).clamp(max=1.0)
         return torch.where(blind, torch.minimum(k, k_blind), k)
 
