@@ -13,9 +13,12 @@ hard for everyone). Pairs: A, B, A or B, A and B.
 from __future__ import annotations
 
 import argparse
+import datetime
 import itertools
 import json
 import os
+import shlex
+import sys
 
 import numpy as np
 
@@ -23,10 +26,12 @@ BINS = ("<1.0", "=1.0", ">1.0")
 
 
 def load(paths):
-    names, rows, bins, key = [], [], None, None
+    names, rows, bins, key, sources = [], [], None, None, []
     for p in paths:
         d = json.load(open(p))
         m = d["meta"]
+        sources.append({"file": p, **{k: m.get(k) for k in ("method", "seed", "num_envs", "device", "card", "date",
+                                                             "command")}})
         k = (m.get("seed"), m.get("num_envs"), m.get("num_trials"), m.get("device"))
         if key is not None and k != key:
             raise SystemExit(f"{p}: seed / num_envs / trials / device {k} differ from the first file's {key}")
@@ -38,7 +43,7 @@ def load(paths):
         bins = b
         rows.append([bool(t["success"]) for t in trials])
         names.append(os.path.basename(p).removesuffix(".json"))
-    return names, np.array(rows, dtype=bool), bins
+    return names, np.array(rows, dtype=bool), bins, sources
 
 
 def overlap(success: np.ndarray, bins: np.ndarray) -> dict:
@@ -82,7 +87,7 @@ def main(argv=None):
     ap.add_argument("--pairs", nargs="*", default=[], help="names (file stems) whose pairwise overlap to print")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
-    names, success, bins = load(a.files)
+    names, success, bins, sources = load(a.files)
     ov = overlap(success, bins)
     print(f"{len(names)} controllers")
     print("| bin | trials | best | union (some controller succeeds) | every controller fails | var of #failing (independent) |")
@@ -98,7 +103,10 @@ def main(argv=None):
             print(f"| {r['a']} | {r['b']} | {r['bin']} | {100 * r['a_success']:.1f} | {100 * r['b_success']:.1f} | "
                   f"{100 * r['a_or_b']:.1f} | {100 * r['a_and_b']:.1f} |")
     if a.out:
-        json.dump({"files": a.files, "controllers": names, "bins": ov, "pairs": pr}, open(a.out, "w"), indent=1)
+        meta = {"command": "python benchmarks/outcome_overlap.py " + shlex.join(sys.argv[1:] if argv is None else argv),
+                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "sources": sources}   # each input's machine, date and command: where the outcomes were made
+        json.dump({"meta": meta, "controllers": names, "bins": ov, "pairs": pr}, open(a.out, "w"), indent=1)
 
 
 if __name__ == "__main__":

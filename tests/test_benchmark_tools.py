@@ -43,14 +43,13 @@ def test_tb_curves_merges_resumed_event_files_and_thins(tmp_path):
 
 def _variant_lines():
     import glob
+    import re
+    recipe = re.compile(r"^(?:#\s*)?([A-Za-z_]\w*)\s+(--\S.*)$")   # "name --flags", or "# name --flags" (not run)
     for path in sorted(glob.glob(os.path.join(ROOT, "benchmarks", "variants_*.txt"))):
         for line in open(path):
-            # the recipes, and the commented "not run" ones written as "# name --flag ..."
-            body = line[1:].strip() if line.startswith("# ") and " --" in line and line.split()[1].isidentifier() \
-                and line.split()[2].startswith("--") else line.strip()
-            if body and not body.startswith("#"):
-                name, *flags = body.split()
-                yield pytest.param(flags, id=f"{os.path.basename(path)}:{name}")
+            m = recipe.match(line.strip())
+            if m:
+                yield pytest.param(m.group(2).split(), id=f"{os.path.basename(path)}:{m.group(1)}")
 
 
 @pytest.mark.parametrize("flags", list(_variant_lines()))

@@ -35,6 +35,11 @@ def _check(name: str, value: Any, lo: float | None = None, hi: float | None = No
         raise ConfigError(f"{name}={value!r} is out of range; allowed {rng}")
 
 
+def _check_bool(name: str, value: Any) -> None:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{name} must be true or false, got {value!r}")
+
+
 class _Validated:
     def __post_init__(self):
         self.validate()
@@ -322,8 +327,7 @@ class ConstraintConfig(_Validated):
         return self.multiplier_lr > 0.0
 
     def validate(self):
-        if not isinstance(self.normalize_reward, bool):
-            raise ConfigError(f"constraint.normalize_reward must be true or false, got {self.normalize_reward!r}")
+        _check_bool("constraint.normalize_reward", self.normalize_reward)
         _check("constraint.violation_rate", self.violation_rate, 0.0, 1.0)
         _check("constraint.multiplier_lr", self.multiplier_lr, 0.0, 1e3)
         _check("constraint.multiplier_max", self.multiplier_max, 0.0, 1e4)
@@ -350,8 +354,7 @@ class ShieldConfig(_Validated):
     pixel_stride: int = 2                 # every n-th row and column of each frame
 
     def validate(self):
-        if not isinstance(self.enabled, bool):
-            raise ConfigError(f"shield.enabled must be true or false, got {self.enabled!r}")
+        _check_bool("shield.enabled", self.enabled)
         _check("shield.contact_speed_mps", self.contact_speed_mps, 0.0, 5.0)
         _check("shield.blind_speed_mps", self.blind_speed_mps, 0.0, 5.0)
         _check("shield.braking_accel_mps2", self.braking_accel_mps2, 0.0, 50.0, lo_open=True)
@@ -437,8 +440,7 @@ class TrainConfig(_Validated):
         _check("train.gamma", self.gamma, 0.0, 1.0)
         _check("train.lam", self.lam, 0.0, 1.0)
         _check("train.save_interval", self.save_interval, 1, 10**6, integer=True)
-        if not isinstance(self.privileged_actor, bool):
-            raise ConfigError(f"train.privileged_actor={self.privileged_actor!r} must be true or false")
+        _check_bool("train.privileged_actor", self.privileged_actor)
 
 
 @dataclass

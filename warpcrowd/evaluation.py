@@ -496,7 +496,7 @@ class _EvalContext:
         self.T = int(env.max_episode_length)
         self.R, self.H = float(cfg.robot.radius_m), float(cfg.robot.height_m)
         self.v_max = float(cfg.robot.max_speed_mps)
-        self.shield_on = bool(cfg.shield.enabled)
+        self.shield = getattr(env, "shield", None)                   # warpcrowd/shield.py, when enabled
         self.thr = float(cfg.contact.pain_threshold_N)
         self.goal_radius = float(cfg.task.goal_radius_m)
         self.geom_path = PathGeometry(env)
@@ -562,7 +562,6 @@ class _EvalContext:
         acc_peak, acc_imp = z(), z()
         acc_contact_steps, acc_onsets, acc_maxsim, acc_intr, acc_freeze = zi(), zi(), zi(), zi(), zi()
         acc_shield = zi()
-        shield = getattr(env, "shield", None)                       # warpcrowd/shield.py, when enabled
         acc_region = torch.zeros((N, len(REGION_NAMES)), **f32)
         acc_min = torch.full((N,), math.inf, **f32)
         violated = torch.zeros(N, dtype=torch.bool, device=dev)
@@ -612,8 +611,8 @@ class _EvalContext:
                 stopped = torch.linalg.norm(vel, dim=-1) < STOP_SPEED_MPS
                 free = self._free_path(pose[:, :2], ped_xy, active, rows) if P else torch.ones(N, dtype=torch.bool, device=dev)
                 acc_freeze += (use & stopped & free).long()
-                if shield is not None:                              # the command of this step was scaled
-                    acc_shield += (use & shield.last_active).long()
+                if self.shield is not None:                         # the command of this step was scaled
+                    acc_shield += (use & self.shield.last_active).long()
                 # first violation: remember who, where, and the states around it
                 viol = use & (peak > self.thr)
                 first = viol & ~violated
@@ -698,7 +697,7 @@ class _EvalContext:
             "intrusion_time_s": int(h["acc_intr"][i]) * dt,
             "freezing_time_s": int(h["acc_freeze"][i]) * dt,
             "freezing_rate": int(h["acc_freeze"][i]) / max(e, 1),
-            "shield_rate": int(h["acc_shield"][i]) / max(e, 1) if self.shield_on else None,
+            "shield_rate": int(h["acc_shield"][i]) / max(e, 1) if self.shield is not None else None,
             "blind_motion_rate": float(blind_motion(h["vel_h"][1: e + 1, i], h["pose_h"][1: e + 1, i, 2],
                                                     self.rig).mean()) if e >= 1 else None,
             "jerk_rms_mps3": jerk_rms,
