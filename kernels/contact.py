@@ -90,6 +90,7 @@ def robot_person_contact(
     ped_force_now_N: wp.array2d(dtype=float),       # this substep's force on the person (raw data)
     world_impulse_Ns: wp.array(dtype=float),
     region_peak_N: wp.array2d(dtype=float),         # (N, NUM_REGIONS)
+    robot_contact_force: wp.array(dtype=wp.vec2),   # (N,) this substep's total force of people on the robot [N]
 ):
     w, p = wp.tid()
     ped_force_now_N[w, p] = 0.0
@@ -143,6 +144,7 @@ def robot_person_contact(
         wp.atomic_add(body_f, b, wp.spatial_vector(f, wp.cross(pc - com_w, f)))
         com_r = wp.transform_point(Xr, body_com[rb])
         wp.atomic_add(body_f, rb, wp.spatial_vector(-f, wp.cross(pc - com_r, -f)))
+        wp.atomic_add(robot_contact_force, w, wp.vec2(-f[0], -f[1]))
         f_person = f_person + fmag
         wp.atomic_add(world_impulse_Ns, w, fmag * dt)
         wp.atomic_max(region_peak_N, w, region, fmag)

@@ -56,15 +56,30 @@ def robot_pd_drive(
     heading_kd: float,
     max_yaw_rate: float,
     max_yaw_accel: float,
+    contact_force: wp.array(dtype=wp.vec2),          # people's force on the robot, last substep [N, world xy]
+    admittance: float,                                # contact yield [m/s per N]; 0: off
+    max_speed: float,                                 # cap on the yielding reference [m/s]
     body_f: wp.array(dtype=wp.spatial_vector),
 ):
-    """Wrench of the omni drive: saturated PD on velocity (linear) and on heading (yaw)."""
+    """Wrench of the omni drive: saturated PD on velocity (linear) and on heading (yaw).
+
+    Contact admittance (``robot.contact_admittance_mps_per_N``): the velocity reference gives way to the
+    force people exert on the robot, v_ref = v_d + admittance * F, capped at the top speed. Bumpybot's
+    torque-sensing wheels measure that force (its location, direction and magnitude); the drive then pushes
+    the robot out of an impact with its full acceleration instead of holding the commanded velocity against
+    it, and a robot pressing into someone settles where the loop's force m kp (|v_d| - a F) equals F, i.e.
+    F = m kp |v_d| / (1 + m kp a) (-> |v_d| / a for a stiff loop; or the drive's limit, if less).
+    The force is the previous substep's reading (a sensor lag of one substep)."""
     w = wp.tid()
     rb = robot_body[w]
     qd = body_qd[rb]
     v = wp.spatial_top(qd)
     omega = wp.spatial_bottom(qd)[2]
-    acc = (cmd_vel[w] - wp.vec2(v[0], v[1])) * velocity_kp
+    v_ref = cmd_vel[w] + contact_force[w] * admittance
+    s_ref = wp.length(v_ref)
+    if s_ref > max_speed:
+        v_ref = v_ref * (max_speed / s_ref)
+    acc = (v_ref - wp.vec2(v[0], v[1])) * velocity_kp
     na = wp.length(acc)
     if na > max_accel:
         acc = acc * (max_accel / na)

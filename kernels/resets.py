@@ -102,12 +102,14 @@ def reset_worlds(
     ped_lateral: wp.array2d(dtype=float),
     ped_direction: wp.array2d(dtype=wp.int32),
     spawn_clamped: wp.array(dtype=wp.int32),         # (1,) worlds that got fewer people than asked
+    robot_contact_force: wp.array(dtype=wp.vec2),    # the drive's sensed contact force: cleared
 ):
     w = wp.tid()
     if reset_mask[w] == 0:
         return
     cnt = reset_count[w] + 1
     reset_count[w] = cnt
+    robot_contact_force[w] = wp.vec2(0.0, 0.0)
     rng = wp.rand_init(seed, world_rng_key(w, cnt, forced_rng_key[w]))
     L = layout_free_area.shape[0]
     lay = forced_layout[w]

@@ -177,7 +177,8 @@ def test_social_force_fit_equals_social_force():
 
 # ---------------------------------------------------------------------------------------------- control
 def test_robot_command_and_pd_drive_gradient():
-    """actions -> (command velocity, yaw) -> PD wrench, and the wrench w.r.t. the robot's velocity."""
+    """actions -> (command velocity, yaw) -> PD wrench, and the wrench w.r.t. the robot's velocity and (with
+    the contact yield on) the sensed contact force."""
     rng = np.random.default_rng(11)
     N = 4
     q = np.stack([upright(rng.uniform(-1, 1, 2), 0.25, rng.uniform(-1, 1)) for _ in range(N)])
@@ -189,9 +190,11 @@ def test_robot_command_and_pd_drive_gradient():
     r = rng.standard_normal((N, 6))
     # kp 1 / s keeps the acceleration below its limit (a saturated drive has no gradient in the command's size)
     rc = dict(kp=1.0, amax=3.0, hkp=2.0, hkd=4.0, wmax=4.0, alpha_max=50.0)
+    sensed_np = rng.uniform(-20.0, 20.0, (N, 2)).astype(np.float32)   # people's force on the robot [N]
+    admittance, top_speed = 0.02, 5.0       # the reference stays below the cap (a clamp would zero the gradient)
 
     def fn(xs, grad):
-        act_np, qd_np = xs
+        act_np, qd_np, f_np = xs
         act = wp.array(act_np, dtype=float, device=DEV, requires_grad=grad)
         qd_w = wp.array(qd_np, dtype=wp.spatial_vector, device=DEV, requires_grad=grad)
         q_w = wp.array(q, dtype=wp.transform, device=DEV, requires_grad=grad)
@@ -200,24 +203,26 @@ def test_robot_command_and_pd_drive_gradient():
         clean = wp.zeros((N, 3), dtype=float, device=DEV, requires_grad=grad)
         bad = wp.zeros(1, dtype=wp.int32, device=DEV)
         f = wp.zeros(N, dtype=wp.spatial_vector, device=DEV, requires_grad=grad)
+        sensed = wp.array(f_np, dtype=wp.vec2, device=DEV, requires_grad=grad)
         tape = wp.Tape()
         with tape:
             wp.launch(kcontrol.actions_to_command, dim=N, device=DEV, inputs=[act, q_w, robot, 1.2],
                       outputs=[cmd, yaw, clean, bad])
             wp.launch(kcontrol.robot_pd_drive, dim=N, device=DEV, inputs=[
                 q_w, qd_w, robot, cmd, yaw, 40.0, 1.8, rc["kp"], rc["amax"], rc["hkp"], rc["hkd"], rc["wmax"],
-                rc["alpha_max"]], outputs=[f])
+                rc["alpha_max"], sensed, admittance, top_speed], outputs=[f])
         loss = project(f, r)
         if not grad:
             return loss, None
         tape.backward(grads={f: seed_grad(f, r)})
-        return loss, [act.grad.numpy(), qd_w.grad.numpy()]
+        return loss, [act.grad.numpy(), qd_w.grad.numpy(), sensed.grad.numpy()]
 
-    xs = [actions, qd]
-    directional_check(fn, xs, masks=[np.ones_like(actions), None], seed=12)
+    xs = [actions, qd, sensed_np]
+    directional_check(fn, xs, masks=[np.ones_like(actions), None, None], seed=12)
     vm = np.zeros_like(qd)
     vm[:, [0, 1, 5]] = 1.0
-    directional_check(fn, xs, masks=[None, vm], seed=13)
+    directional_check(fn, xs, masks=[None, vm, None], seed=13)
+    directional_check(fn, xs, masks=[None, None, np.ones_like(sensed_np)], seed=14)
 
 
 # ---------------------------------------------------------------------------------------------- contact
@@ -281,7 +286,8 @@ def test_robot_person_contact_gradient():
             wp.launch(kcontact.robot_person_contact, dim=(N, P), device=DEV, inputs=[
                 qw, qdw, com, robot, first, active, hh, rad, oz, 0.3, 0.5, 3000.0, 50.0, 0.49, 0.9, stiff, 0.0025],
                 outputs=[body_f, *scratch, force_now, wp.zeros(N, dtype=float, device=DEV),
-                         wp.zeros((N, kcontact.NUM_REGIONS), dtype=float, device=DEV)])
+                         wp.zeros((N, kcontact.NUM_REGIONS), dtype=float, device=DEV),
+                         wp.zeros(N, dtype=wp.vec2, device=DEV)])
         loss = project(force_now, r_force) + project(body_f, r_wrench)
         if not grad:
             return loss, None

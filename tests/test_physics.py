@@ -26,6 +26,7 @@ import newton  # noqa: E402
 
 import physics_fixtures as F  # noqa: E402
 from kernels import contact as kcontact  # noqa: E402
+from kernels import control as kcontrol  # noqa: E402
 from warpcrowd.config import ConfigError, CrowdConfig, PedestrianBodyConfig, RobotConfig  # noqa: E402
 from warpcrowd.world import PedestrianGeometry  # noqa: E402
 
@@ -211,6 +212,107 @@ def test_robot_pressing_standing_pedestrian_reads_drive_force():
     assert abs(steady - f_drive / cos_theta) < 0.03 * f_drive, (steady, f_drive / cos_theta)
     disp = float(q[tb, 0])
     assert abs(disp - f_drive / k_anchor) < 0.2 * f_drive / k_anchor, (disp, f_drive / k_anchor)
+
+
+def test_contact_admittance_settles_push_at_loop_force():
+    """With the drive's contact yield a (``robot.contact_admittance_mps_per_N``) the same stalled push reads
+    the P-loop's own balance instead of the 60 N limit: the drive's force m kp (v_d - a F) equals the contact
+    force F, so F = m kp v_d / (1 + m kp a) (40 kg, kp 8/s, v_d 0.6 m/s, a 0.02 m/s/N: 25.9 N)."""
+    a = 0.02
+    lay = F.corridor_layout(4.0, 6.0)
+    cfg = F.make_config(1, crowd=dict(max_pedestrians=1, density_ppm2=1.0, standing_fraction=1.0,
+                                      inattentive_fraction=1.0), robot=dict(contact_admittance_mps_per_N=a))
+    world = F.make_world(cfg, [lay], F.straight_episodes(1, start_xy=(-2.5, -1.5), goal_xy=(2.5, -1.5)))
+    world.reset_all()
+    F.place_pedestrian(world, 0, 0, (0.0, 0.0), yaw=math.pi, inattentive=True)
+    F.place_robot(world, 0, (near_leg_contact_x(world, math.pi) - 0.01, 0.0))
+    act = F.actions_for_speed(world, 0.6)
+    push = []
+    for _ in range(60):
+        world.step(act)
+        push.append(-float(world.robot_contact_force_N.numpy()[0, 0]))   # people's force on the robot, -x
+    m_kp = world.robot_mass * cfg.robot.velocity_kp_per_s
+    expected = m_kp * 0.6 / (1.0 + m_kp * a)
+    steady = float(np.mean(push[-10:]))
+    assert abs(steady - expected) < 0.05 * expected, (steady, expected)
+    assert steady < 0.5 * world.robot_mass * cfg.robot.max_accel_mps2    # well inside the drive's limit
+
+
+def _drive_impact_reference(v_robot, v_leg, m_r, m_l, gap, k_eff, rc, admittance, dt, duration_s):
+    """Peak [N] of the same 1-D encounter integrated in numpy: robot and leg on a line, the contact spring
+    k_eff, the robot's saturated P drive (command 0 m/s, or v_robot if moving) with the contact yield reading
+    the previous substep's force; semi-implicit Euler like the solver."""
+    xr, vr, xl, vl = 0.0, v_robot, gap, v_leg
+    f_prev, peak = 0.0, 0.0
+    for _ in range(int(round(duration_s / dt))):
+        v_ref = float(np.clip(v_robot - admittance * f_prev, -rc.max_speed_mps, rc.max_speed_mps))
+        acc = float(np.clip(rc.velocity_kp_per_s * (v_ref - vr), -rc.max_accel_mps2, rc.max_accel_mps2))
+        f = max(k_eff * (xr - xl), 0.0)             # penetration = robot front past the leg's surface
+        vr += (-f + m_r * acc) / m_r * dt
+        vl += f / m_l * dt
+        xr += vr * dt
+        xl += vl * dt
+        f_prev, peak = f, max(peak, f)
+    return peak
+
+
+def test_contact_admittance_lowers_impact_peaks_as_a_1d_model_predicts():
+    """A person (whole body mass on the hit leg) walks into a robot told to stand still, and a robot drives
+    into a still person, with and without the drive's contact yield. The Warp run (robot drive kernel with its
+    sensed-force input, compliant contact, XPBD on planar joints) matches an independent 1-D integration of
+    the same law, and the yield takes a fifth or more off every peak: the drive pushes the robot out of the
+    impact with its 60 N instead of holding its command against it."""
+    pc, rc = PedestrianBodyConfig(), RobotConfig()
+    geom = PedestrianGeometry.from_config(pc)
+    cases = [(0.0, pc.mass_kg), (0.74, pc.mass_kg)]        # (robot speed; leg mass), leg speeds below
+    v_legs = (-0.78, 0.0)
+    k_eff = 1.0 / (1.0 / kcontact.REGION_STIFFNESS_N_PER_M[0] + 1.0 / rc.bumper_stiffness_N_per_m)
+    cfg = F.make_config(1, physics=dict(substeps=8))
+    dt = cfg.physics.dt_substep_s
+    peaks = {}
+    for adm in (0.0, 0.01):
+        model, robots, firsts = _impact_rig(cases, geom, rc, pc)
+        solver = newton.solvers.SolverXPBD(model, iterations=cfg.physics.xpbd_iterations)
+        s0, s1, control = model.state(), model.state(), model.control()
+        newton.eval_fk(model, model.joint_q, model.joint_qd, s0)
+        qd = s0.body_qd.numpy()
+        for k, ((v, _), vl) in enumerate(zip(cases, v_legs)):
+            qd[robots[k], 0] = v
+            qd[firsts[k, 0] + 1, 0] = vl
+        s0.body_qd.assign(qd)
+        M = len(cases)
+        arr = lambda a, dt_=wp.int32: wp.array(a, dtype=dt_, device=DEV)  # noqa: E731
+        z = lambda shape, dt_=float: wp.zeros(shape, dtype=dt_, device=DEV)  # noqa: E731
+        robot_body, first_body = arr(robots), arr(firsts)
+        cmd = wp.array(np.array([[v, 0.0] for v, _ in cases], np.float32), dtype=wp.vec2, device=DEV)
+        yaw, sensed = z(M), z(M, wp.vec2)
+        args = [arr(np.ones((M, 1), np.int32)),
+                arr([geom.torso_half_height, geom.leg_half_height, geom.leg_half_height], float),
+                arr([geom.torso_radius, geom.leg_radius, geom.leg_radius], float),
+                arr([geom.leg_offset_z] * 3, float)]
+        peak, reg = z((M, 1)), z((M, 1), wp.int32)
+        scratch = [z((M, 1), wp.vec2), z((M, 1), wp.int32), z((M, 1)), z(M), z((M, kcontact.NUM_REGIONS))]
+        m_r = float(model.body_mass.numpy()[robots[0]])
+        for _ in range(int(round(0.8 / dt))):
+            s0.body_f.zero_()
+            wp.launch(kcontrol.robot_pd_drive, dim=M, device=DEV, inputs=[
+                s0.body_q, s0.body_qd, robot_body, cmd, yaw, m_r, 1.0, rc.velocity_kp_per_s, rc.max_accel_mps2,
+                rc.heading_kp_per_s2, rc.heading_kd_per_s, rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2,
+                sensed, adm, rc.max_speed_mps], outputs=[s0.body_f])
+            sensed.zero_()
+            wp.launch(kcontact.robot_person_contact, dim=(M, 1), device=DEV, inputs=[
+                s0.body_q, s0.body_qd, model.body_com, robot_body, first_body, *args,
+                rc.radius_m, rc.height_m, rc.bumper_stiffness_N_per_m, 0.0, geom.knee_height, pc.hip_height_m,
+                arr(kcontact.REGION_STIFFNESS_N_PER_M, float), dt],
+                outputs=[s0.body_f, peak, reg, *scratch, sensed])
+            solver.step(s0, s1, control, None, dt)
+            s0, s1 = s1, s0
+        assert np.all(reg.numpy() == 0), "the hit should be on the lower leg"
+        peaks[adm] = peak.numpy()[:, 0]
+        for k, ((v, m_l), vl) in enumerate(zip(cases, v_legs)):
+            ref = _drive_impact_reference(v, vl, m_r, m_l, 0.01, k_eff, rc, adm, dt, 0.8)
+            assert abs(peaks[adm][k] - ref) < 0.03 * ref, (adm, k, peaks[adm][k], ref)
+    assert np.all(peaks[0.01] < 0.8 * peaks[0.0]), peaks
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -469,7 +571,7 @@ def _impact_peaks(cases, substeps: int, duration_s: float = 0.6):
         wp.launch(kcontact.robot_person_contact, dim=(M, 1), device=DEV, inputs=[
             s0.body_q, s0.body_qd, model.body_com, robot_body, first_body, active, part_hh, part_r, part_oz,
             rc.radius_m, rc.height_m, rc.bumper_stiffness_N_per_m, 0.0, geom.knee_height, pc.hip_height_m,
-            region_k, dt], outputs=[s0.body_f, peak, reg, pdir, nsub, now, imp, regpk])
+            region_k, dt], outputs=[s0.body_f, peak, reg, pdir, nsub, now, imp, regpk, z(M, wp.vec2)])
         solver.step(s0, s1, control, None, dt)
         s0, s1 = s1, s0
     assert np.all(reg.numpy() == 0), "the hit should be on the lower leg"

@@ -180,6 +180,9 @@ class RobotConfig(_Validated):
     heading_kd_per_s: float = 10.0
     bumper_stiffness_N_per_m: float = 3000.0
     bumper_damping_Ns_per_m: float = 0.0  # extra contact damping [N s/m] (0: purely elastic, ISO Annex A)
+    # contact yield of the drive [m/s per N]: the velocity reference gives way to the force people exert on
+    # the robot (v_ref = v_d + a F, kernels/control.py); 0 = the drive holds its command against a push
+    contact_admittance_mps_per_N: float = 0.0
 
     def validate(self):
         _check("robot.radius_m", self.radius_m, 0.1, 1.0)
@@ -194,6 +197,7 @@ class RobotConfig(_Validated):
         _check("robot.heading_kd_per_s", self.heading_kd_per_s, 0.0, 1e3)
         _check("robot.bumper_stiffness_N_per_m", self.bumper_stiffness_N_per_m, 0.0, 1e7, lo_open=True)
         _check("robot.bumper_damping_Ns_per_m", self.bumper_damping_Ns_per_m, 0.0, 1e5)
+        _check("robot.contact_admittance_mps_per_N", self.contact_admittance_mps_per_N, 0.0, 1.0)
 
 
 @dataclass

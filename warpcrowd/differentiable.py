@@ -177,7 +177,7 @@ class ContactHorizon:
             c.wall_repulsion_strength_N, c.wall_repulsion_range_m, c.robot_repulsion_strength_N,
             c.robot_repulsion_range_m, c.anisotropy, c.max_drive_force_N, 20.0, 5.0], outputs=[drive])
 
-    def _substep(self, s0, s1, contacts, drive, cmd_vel, cmd_yaw, force_slice):
+    def _substep(self, s0, s1, contacts, drive, cmd_vel, cmd_yaw, force_slice, sensed_in, sensed_out):
         from warpcrowd.world import WALL_DAMPING_NS_PER_M, WALL_STIFFNESS_N_PER_M
 
         w, rc, sc = self.world, self.world.cfg.robot, self.scratch
@@ -187,14 +187,15 @@ class ContactHorizon:
         wp.launch(kcontrol.robot_pd_drive, dim=N, device=dev, inputs=[
             s0.body_q, s0.body_qd, w.robot_body, cmd_vel, cmd_yaw, w.robot_mass, w.robot_inertia_z,
             rc.velocity_kp_per_s, rc.max_accel_mps2, rc.heading_kp_per_s2, rc.heading_kd_per_s,
-            rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2], outputs=[s0.body_f])
+            rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2, sensed_in, rc.contact_admittance_mps_per_N,
+            rc.max_speed_mps], outputs=[s0.body_f])
         wp.launch(kcontact.robot_person_contact, dim=(N, P), device=dev, inputs=[
             s0.body_q, s0.body_qd, self.model.body_com, w.robot_body, w.ped_first_body, w.ped_active,
             w.part_half_height, w.part_radius, w.part_offset_z, rc.radius_m, rc.height_m,
             rc.bumper_stiffness_N_per_m, rc.bumper_damping_Ns_per_m, w.geom.knee_height,
             w.cfg.pedestrian.hip_height_m, w.region_stiffness, w.dt,
         ], outputs=[s0.body_f, sc["peak"], sc["region"], sc["dir"], sc["substeps"], force_slice, sc["impulse"],
-                    sc["region_peak"]])
+                    sc["region_peak"], sensed_out])
         wp.launch(kcontact.robot_wall_contact, dim=N, device=dev, inputs=[
             s0.body_q, s0.body_qd, w.robot_body, w.box_pose, w.box_half, rc.radius_m, WALL_STIFFNESS_N_PER_M,
             WALL_DAMPING_NS_PER_M, w.dt], outputs=[s0.body_f, sc["wall_peak"], sc["wall_impulse"]])
@@ -217,6 +218,9 @@ class ContactHorizon:
         for name in ("body_q", "body_qd"):
             wp.copy(getattr(states[0], name), getattr(w.state_0, name))
         forces = wp.zeros((K, N, P), dtype=float, device=dev, requires_grad=requires_grad)
+        # the drive's sensed contact force: substep k reads sensed[k] (the one before it), writes sensed[k + 1]
+        sensed = [wp.zeros(N, dtype=wp.vec2, device=dev, requires_grad=requires_grad) for _ in range(K + 1)]
+        wp.copy(sensed[0], w.robot_contact_force_N)
         direction = wp.clone(w.ped_direction)
         tape = wp.Tape()
         drive = None
@@ -232,7 +236,8 @@ class ContactHorizon:
                 with tape:
                     self._physics_step_inputs(s0, j, goal, lateral, direction, drive)
             with tape:
-                self._substep(s0, s1, self.contacts[k // w.collide_every], drive, cmd, yaw, forces[k])
+                self._substep(s0, s1, self.contacts[k // w.collide_every], drive, cmd, yaw, forces[k],
+                              sensed[k], sensed[k + 1])
         peak_soft, ratio = soft_peak(forces, self.temperature_N, w.cfg.contact.pain_threshold_N, tape=tape)
         hard = forces.numpy().reshape(K, N, P).max(axis=(0, 2)) if P else np.zeros(N, np.float32)
         grad = np.zeros((N, 2), np.float32)

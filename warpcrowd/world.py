@@ -227,6 +227,7 @@ class CrowdWorld:
         self.ped_peak_N, self.ped_peak_region = z((N, P), float), z((N, P), wp.int32)
         self.ped_peak_dir_robot, self.ped_contact_substeps = z((N, P), wp.vec2), z((N, P), wp.int32)
         self.ped_force_now_N = z((N, P), float)
+        self.robot_contact_force_N = z(N, wp.vec2)      # people's force on the robot, last substep (world xy)
         self.impulse_Ns, self.region_peak_N = z(N, float), z((N, kcontact.NUM_REGIONS), float)
         self.wall_peak_N, self.wall_impulse_Ns = z(N, float), z(N, float)
         self.peak_force_N, self.peak_ped = z(N, float), z(N, wp.int32)
@@ -337,7 +338,7 @@ class CrowdWorld:
             self.model.shape_scale, self.model.shape_collision_radius,
             self.world_layout, self.world_episode, self.world_density, self.world_num_peds,
             self.box_pose, self.box_half, self.ped_active, self.ped_flags, self.ped_goal, self.ped_desired_speed,
-            self.ped_stream, self.ped_lateral, self.ped_direction, self.spawn_clamped,
+            self.ped_stream, self.ped_lateral, self.ped_direction, self.spawn_clamped, self.robot_contact_force_N,
         ])
         wp.copy(self.state_1.body_q, self.state_0.body_q)
         wp.copy(self.state_1.body_qd, self.state_0.body_qd)
@@ -384,14 +385,17 @@ class CrowdWorld:
         wp.launch(kcontrol.robot_pd_drive, dim=self.num_worlds, device=self.device, inputs=[
             s.body_q, s.body_qd, self.robot_body, self.cmd_vel, self.cmd_yaw, self.robot_mass, self.robot_inertia_z,
             rc.velocity_kp_per_s, rc.max_accel_mps2, rc.heading_kp_per_s2, rc.heading_kd_per_s,
-            rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2], outputs=[s.body_f])
+            rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2, self.robot_contact_force_N,
+            rc.contact_admittance_mps_per_N, rc.max_speed_mps], outputs=[s.body_f])
+        self.robot_contact_force_N.zero_()               # read; the contact kernel sums this substep's
         wp.launch(kcontact.robot_person_contact, dim=(self.num_worlds, self.max_peds), device=self.device, inputs=[
             s.body_q, s.body_qd, self.model.body_com, self.robot_body, self.ped_first_body, self.ped_active,
             self.part_half_height, self.part_radius, self.part_offset_z, rc.radius_m, rc.height_m,
             rc.bumper_stiffness_N_per_m, rc.bumper_damping_Ns_per_m, self.geom.knee_height,
             self.cfg.pedestrian.hip_height_m, self.region_stiffness, self.dt,
         ], outputs=[s.body_f, self.ped_peak_N, self.ped_peak_region, self.ped_peak_dir_robot,
-                    self.ped_contact_substeps, self.ped_force_now_N, self.impulse_Ns, self.region_peak_N])
+                    self.ped_contact_substeps, self.ped_force_now_N, self.impulse_Ns, self.region_peak_N,
+                    self.robot_contact_force_N])
         wp.launch(kcontact.robot_wall_contact, dim=self.num_worlds, device=self.device, inputs=[
             s.body_q, s.body_qd, self.robot_body, self.box_pose, self.box_half, rc.radius_m,
             WALL_STIFFNESS_N_PER_M, WALL_DAMPING_NS_PER_M, self.dt,
