@@ -75,10 +75,12 @@ def robot_pd_drive(
     qd = body_qd[rb]
     v = wp.spatial_top(qd)
     omega = wp.spatial_bottom(qd)[2]
-    v_ref = cmd_vel[w] + contact_force[w] * admittance
-    s_ref = wp.length(v_ref)
-    if s_ref > max_speed:
-        v_ref = v_ref * (max_speed / s_ref)
+    v_ref = cmd_vel[w]
+    if admittance > 0.0:  # off: the command exactly as given (no renormalisation of its length)
+        v_ref = v_ref + contact_force[w] * admittance
+        s_ref = wp.length(v_ref)
+        if s_ref > max_speed:
+            v_ref = v_ref * (max_speed / s_ref)
     acc = (v_ref - wp.vec2(v[0], v[1])) * velocity_kp
     na = wp.length(acc)
     if na > max_accel:
