@@ -263,52 +263,14 @@ def test_contact_admittance_lowers_impact_peaks_as_a_1d_model_predicts():
     the same law, and the yield takes a fifth or more off every peak: the drive pushes the robot out of the
     impact with its 60 N instead of holding its command against it."""
     pc, rc = PedestrianBodyConfig(), RobotConfig()
-    geom = PedestrianGeometry.from_config(pc)
     cases = [(0.0, pc.mass_kg), (0.74, pc.mass_kg)]        # (robot speed; leg mass), leg speeds below
     v_legs = (-0.78, 0.0)
     k_eff = 1.0 / (1.0 / kcontact.REGION_STIFFNESS_N_PER_M[0] + 1.0 / rc.bumper_stiffness_N_per_m)
-    cfg = F.make_config(1, physics=dict(substeps=8))
-    dt = cfg.physics.dt_substep_s
+    dt = F.make_config(1, physics=dict(substeps=8)).physics.dt_substep_s
     peaks = {}
     for adm in (0.0, 0.01):
-        model, robots, firsts = _impact_rig(cases, geom, rc, pc)
-        solver = newton.solvers.SolverXPBD(model, iterations=cfg.physics.xpbd_iterations)
-        s0, s1, control = model.state(), model.state(), model.control()
-        newton.eval_fk(model, model.joint_q, model.joint_qd, s0)
-        qd = s0.body_qd.numpy()
-        for k, ((v, _), vl) in enumerate(zip(cases, v_legs)):
-            qd[robots[k], 0] = v
-            qd[firsts[k, 0] + 1, 0] = vl
-        s0.body_qd.assign(qd)
-        M = len(cases)
-        arr = lambda a, dt_=wp.int32: wp.array(a, dtype=dt_, device=DEV)  # noqa: E731
-        z = lambda shape, dt_=float: wp.zeros(shape, dtype=dt_, device=DEV)  # noqa: E731
-        robot_body, first_body = arr(robots), arr(firsts)
-        cmd = wp.array(np.array([[v, 0.0] for v, _ in cases], np.float32), dtype=wp.vec2, device=DEV)
-        yaw, sensed = z(M), z(M, wp.vec2)
-        args = [arr(np.ones((M, 1), np.int32)),
-                arr([geom.torso_half_height, geom.leg_half_height, geom.leg_half_height], float),
-                arr([geom.torso_radius, geom.leg_radius, geom.leg_radius], float),
-                arr([geom.leg_offset_z] * 3, float)]
-        peak, reg = z((M, 1)), z((M, 1), wp.int32)
-        scratch = [z((M, 1), wp.vec2), z((M, 1), wp.int32), z((M, 1)), z(M), z((M, kcontact.NUM_REGIONS))]
-        m_r = float(model.body_mass.numpy()[robots[0]])
-        for _ in range(int(round(0.8 / dt))):
-            s0.body_f.zero_()
-            wp.launch(kcontrol.robot_pd_drive, dim=M, device=DEV, inputs=[
-                s0.body_q, s0.body_qd, robot_body, cmd, yaw, m_r, 1.0, rc.velocity_kp_per_s, rc.max_accel_mps2,
-                rc.heading_kp_per_s2, rc.heading_kd_per_s, rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2,
-                sensed, adm, rc.max_speed_mps], outputs=[s0.body_f])
-            sensed.zero_()
-            wp.launch(kcontact.robot_person_contact, dim=(M, 1), device=DEV, inputs=[
-                s0.body_q, s0.body_qd, model.body_com, robot_body, first_body, *args,
-                rc.radius_m, rc.height_m, rc.bumper_stiffness_N_per_m, 0.0, geom.knee_height, pc.hip_height_m,
-                arr(kcontact.REGION_STIFFNESS_N_PER_M, float), dt],
-                outputs=[s0.body_f, peak, reg, *scratch, sensed])
-            solver.step(s0, s1, control, None, dt)
-            s0, s1 = s1, s0
-        assert np.all(reg.numpy() == 0), "the hit should be on the lower leg"
-        peaks[adm] = peak.numpy()[:, 0]
+        peaks[adm], _, masses = _impact_peaks(cases, substeps=8, duration_s=0.8, leg_speeds=v_legs, admittance=adm)
+        m_r = float(masses[0])
         for k, ((v, m_l), vl) in enumerate(zip(cases, v_legs)):
             ref = _drive_impact_reference(v, vl, m_r, m_l, 0.01, k_eff, rc, adm, dt, 0.8)
             assert abs(peaks[adm][k] - ref) < 0.03 * ref, (adm, k, peaks[adm][k], ref)
@@ -542,7 +504,10 @@ def _impact_rig(cases, geom: PedestrianGeometry, rc: RobotConfig, pc: Pedestrian
     return model, np.array(robots, np.int32), np.array(firsts, np.int32)[:, None]
 
 
-def _impact_peaks(cases, substeps: int, duration_s: float = 0.6):
+def _impact_peaks(cases, substeps: int, duration_s: float = 0.6, leg_speeds=None, admittance=None):
+    """Run ``_impact_rig``: case k's robot starts at ``cases[k][0]`` m/s and its leg at ``leg_speeds[k]`` (default
+    at rest). ``admittance`` None: the robot coasts (no drive); else the robot's PD drive holds its start
+    velocity with that contact yield [m/s per N]. Returns the per-case peak [N], impulse [N s], body masses."""
     cfg = F.make_config(1, physics=dict(substeps=substeps))
     rc, pc = cfg.robot, cfg.pedestrian
     geom = PedestrianGeometry.from_config(pc)
@@ -554,6 +519,8 @@ def _impact_peaks(cases, substeps: int, duration_s: float = 0.6):
     qd = s0.body_qd.numpy()
     for k, (v, _) in enumerate(cases):
         qd[robots[k], 0] = v
+        if leg_speeds is not None:
+            qd[firsts[k, 0] + 1, 0] = leg_speeds[k]
     s0.body_qd.assign(qd)
     M = len(cases)
     arr = lambda a, dt_=wp.int32: wp.array(a, dtype=dt_, device=DEV)  # noqa: E731
@@ -565,13 +532,21 @@ def _impact_peaks(cases, substeps: int, duration_s: float = 0.6):
     region_k = arr(kcontact.REGION_STIFFNESS_N_PER_M, float)
     z = lambda shape, dt_=float: wp.zeros(shape, dtype=dt_, device=DEV)  # noqa: E731
     peak, reg, pdir, nsub, now = z((M, 1)), z((M, 1), wp.int32), z((M, 1), wp.vec2), z((M, 1), wp.int32), z((M, 1))
-    imp, regpk = z(M), z((M, kcontact.NUM_REGIONS))
+    imp, regpk, sensed = z(M), z((M, kcontact.NUM_REGIONS)), z(M, wp.vec2)
+    cmd = wp.array(np.array([[v, 0.0] for v, _ in cases], np.float32), dtype=wp.vec2, device=DEV)
+    m_r = float(model.body_mass.numpy()[robots[0]])
     for _ in range(int(round(duration_s / dt))):
         s0.body_f.zero_()
+        if admittance is not None:
+            wp.launch(kcontrol.robot_pd_drive, dim=M, device=DEV, inputs=[
+                s0.body_q, s0.body_qd, robot_body, cmd, z(M), m_r, 1.0, rc.velocity_kp_per_s, rc.max_accel_mps2,
+                rc.heading_kp_per_s2, rc.heading_kd_per_s, rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2,
+                sensed, admittance, rc.max_speed_mps], outputs=[s0.body_f])
+        sensed.zero_()
         wp.launch(kcontact.robot_person_contact, dim=(M, 1), device=DEV, inputs=[
             s0.body_q, s0.body_qd, model.body_com, robot_body, first_body, active, part_hh, part_r, part_oz,
             rc.radius_m, rc.height_m, rc.bumper_stiffness_N_per_m, 0.0, geom.knee_height, pc.hip_height_m,
-            region_k, dt], outputs=[s0.body_f, peak, reg, pdir, nsub, now, imp, regpk, z(M, wp.vec2)])
+            region_k, dt], outputs=[s0.body_f, peak, reg, pdir, nsub, now, imp, regpk, sensed])
         solver.step(s0, s1, control, None, dt)
         s0, s1 = s1, s0
     assert np.all(reg.numpy() == 0), "the hit should be on the lower leg"
