@@ -36,24 +36,67 @@ def test_shipped_checkpoint_loads_weights_only_and_runs_on_cpu():
     np.testing.assert_allclose(jit(one).numpy(), policy(one).numpy(), atol=1e-4)
 
 
+# The README's table was made on an Intel Xeon VM; the same command on another kind of CPU gives another
+# last bit in torch's convolutions (its vector kernels differ by CPU) and the crowd grows that into other
+# outcomes (README, "What is deterministic"). Each file here is the same command's first wave on one CPU.
+REFERENCE = "benchmarks/results/eval/policy_h200_5m_cpu360.json"          # the README's table
+SAME_COMMAND_OTHER_CPUS = ("benchmarks/results/eval/policy_h200_5m_amd_cpu360.json",)
+IDENTITY = ("layout", "episode", "rng_key", "num_pedestrians")           # the trial's draw, not its rollout
+
+
+def _first_wave(path):
+    import json
+
+    with open(os.path.join(ROOT, path)) as f:
+        d = json.load(f)
+    return d["meta"], d["trials"][:45]
+
+
+def _made_on_this_kind_of_cpu(meta, here):
+    rec = meta.get("numerics")
+    return meta["card"] == here["cpu"] and (rec is None or rec["torch_cpu_capability"] == here["torch_cpu_capability"])
+
+
 def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
-    """The first wave (45 trials at --num_envs 45) of the committed 360-trial evaluation, re-run on the CPU."""
+    """The first wave (45 trials at --num_envs 45) of the committed 360-trial evaluation, re-run on the CPU:
+    bit for bit (1e-3) against the file made on this kind of CPU, if one is committed; and on any CPU, the
+    same trials with outcomes that differ in few trials and in no direction against the README's table.
+    Over 45 trials that outcome check tells the shipped policy from a robot or controller some 10 points
+    better or worse (a softer bumper, the shield, the freeze baseline fail it against the committed files),
+    not from one of like success (the other trained policies pass it)."""
     import json
     import subprocess
     import sys
+    import warnings
 
-    root = ROOT
+    from warpcrowd.device import numerics_info
+    from warpcrowd.stats import mcnemar_exact_p
+
     out = tmp_path / "e45.json"
     subprocess.run([sys.executable, "train/eval.py", "--checkpoint", os.path.join(SHIPPED, "model_49.pt"), "--trials", "45", "--num_envs", "45",
-                    "--device", "cpu", "--no_progress", "--out", str(out)], cwd=root, check=True,
+                    "--device", "cpu", "--no_progress", "--out", str(out)], cwd=ROOT, check=True,
                    capture_output=True, timeout=1800)
     ours = json.loads(out.read_text())["trials"]
-    with open(os.path.join(root, "benchmarks/results/eval/policy_h200_5m_cpu360.json")) as f:
-        committed = json.load(f)["trials"][:45]
+    here = numerics_info()
+
+    _, committed = _first_wave(REFERENCE)
     assert [t["trial"] for t in ours] == [t["trial"] for t in committed]
     for a, b in zip(ours, committed):
-        for k in ("layout", "episode", "rng_key", "num_pedestrians", "success", "reached_goal", "violation",
-                  "timeout", "contacts"):
+        for k in IDENTITY:
+            assert a[k] == b[k], (a["trial"], k, a[k], b[k])
+    ours_only = sum(a["success"] and not b["success"] for a, b in zip(ours, committed))
+    ref_only = sum(b["success"] and not a["success"] for a, b in zip(ours, committed))
+    # measured on an AMD EPYC against the Intel file: 2 + 2 of 45 (and 7 with torch held to its scalar kernels)
+    assert ours_only + ref_only <= 12 and mcnemar_exact_p(ours_only, ref_only) >= 0.01, (ours_only, ref_only)
+
+    same_cpu = [p for p in (REFERENCE, *SAME_COMMAND_OTHER_CPUS) if _made_on_this_kind_of_cpu(_first_wave(p)[0], here)]
+    if not same_cpu:
+        warnings.warn(f"no committed evaluation was made on {here['cpu']} ({here['torch_cpu_capability']}): "
+                      "only the outcome check ran")
+        return
+    _, committed = _first_wave(same_cpu[0])
+    for a, b in zip(ours, committed):
+        for k in (*IDENTITY, "success", "reached_goal", "violation", "timeout", "contacts"):
             assert a[k] == b[k], (a["trial"], k, a[k], b[k])
         for k in ("time_to_goal_s", "peak_force_N", "impulse_Ns", "path_length_m"):
             if b[k] is None:

@@ -168,7 +168,7 @@ def main(argv=None):
 
     from warpcrowd import evaluation as ev
     from warpcrowd.baselines import make_baseline
-    from warpcrowd.device import machine_info
+    from warpcrowd.device import machine_info, numerics_info
     from warpcrowd.task import WarpCrowdEnv
 
     torch.manual_seed(cfg.seed)
@@ -210,6 +210,7 @@ def main(argv=None):
             "command": "python train/eval.py " + shlex.join(sys.argv[1:] if argv is None else list(argv)),
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "device": str(env.device), "card": machine_info(str(env.device))[0], "versions": ev.versions(),
+            "numerics": numerics_info(),
             "git_commit": _git_commit(),
             "method": method, "checkpoint": args.checkpoint, "baseline_params": bparams,
             "checkpoint_sha256": _sha256(args.checkpoint) if args.checkpoint else None,

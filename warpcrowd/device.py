@@ -61,3 +61,18 @@ def machine_info(device: str | None = None) -> tuple[str, str]:
     except OSError:
         pass
     return f"CPU: {cpu} ({os.cpu_count()} cores)", "n/a"
+
+
+def numerics_info() -> dict:
+    """What decides a CPU run's floating-point results beyond the code and the seed, for result files.
+
+    The same command on the same kind of CPU repeats bit for bit; on another CPU torch dispatches its
+    convolutions and matrix products to other vector kernels (``torch.backends.cpu.get_cpu_capability``:
+    AVX512, AVX2, ...), which sum in another order, and the crowd grows the last-bit differences into other
+    trial outcomes (README, "What is deterministic"). Warp's CPU kernels gave identical results with
+    ``-march=native`` and a generic target on the one machine compared, so their flags are recorded too."""
+    import torch
+    import warp as wp
+
+    return {"cpu": machine_info("cpu")[0], "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "torch_num_threads": torch.get_num_threads(), "warp_cpu_compiler_flags": wp.config.cpu_compiler_flags}
