@@ -57,26 +57,45 @@ def _made_on_this_kind_of_cpu(meta, here):
     return meta["card"] == here["cpu"] and (rec is None or rec["torch_cpu_capability"] == here["torch_cpu_capability"])
 
 
-def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
-    """The first wave (45 trials at --num_envs 45) of the committed 360-trial evaluation, re-run on the CPU:
-    bit for bit (1e-3) against the file made on this kind of CPU, if one is committed; and on any CPU, the
-    same trials with outcomes that differ in few trials and in no direction against the README's table.
-    Over 45 trials that outcome check tells the shipped policy from a robot or controller some 10 points
-    better or worse (a softer bumper, the shield, the freeze baseline fail it against the committed files),
-    not from one of like success (the other trained policies pass it)."""
+def _first_wave_here(tmp_path, method_args):
+    """The first wave (45 trials at --num_envs 45) of the reference command, run here on the CPU."""
     import json
     import subprocess
     import sys
+
+    out = tmp_path / "e45.json"
+    subprocess.run([sys.executable, "train/eval.py", *method_args, "--trials", "45", "--num_envs", "45",
+                    "--device", "cpu", "--no_progress", "--out", str(out)], cwd=ROOT, check=True,
+                   capture_output=True, timeout=1800)
+    return json.loads(out.read_text())["trials"]
+
+
+def _assert_same_trials(ours, committed):
+    """The same draws and rollouts: outcomes equal, measurements within 1e-3."""
+    assert [t["trial"] for t in ours] == [t["trial"] for t in committed]
+    for a, b in zip(ours, committed):
+        for k in (*IDENTITY, "success", "reached_goal", "violation", "timeout", "contacts"):
+            assert a[k] == b[k], (a["trial"], k, a[k], b[k])
+        for k in ("time_to_goal_s", "peak_force_N", "impulse_Ns", "path_length_m"):
+            if b[k] is None:
+                assert a[k] is None, (a["trial"], k)
+            else:
+                assert abs(a[k] - b[k]) <= 1e-3 * max(1.0, abs(b[k])), (a["trial"], k, a[k], b[k])
+
+
+def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
+    """The first wave of the committed 360-trial evaluation, re-run on the CPU: bit for bit (1e-3) against
+    the file made on this kind of CPU, if one is committed; and on any CPU, the same trials with outcomes
+    that differ in few trials and in no direction against the README's table.
+    Over 45 trials that outcome check tells the shipped policy from a robot or controller some 10 points
+    better or worse (a softer bumper, the shield, the freeze baseline fail it against the committed files),
+    not from one of like success (the other trained policies pass it)."""
     import warnings
 
     from warpcrowd.device import numerics_info
     from warpcrowd.stats import mcnemar_exact_p
 
-    out = tmp_path / "e45.json"
-    subprocess.run([sys.executable, "train/eval.py", "--checkpoint", os.path.join(SHIPPED, "model_49.pt"), "--trials", "45", "--num_envs", "45",
-                    "--device", "cpu", "--no_progress", "--out", str(out)], cwd=ROOT, check=True,
-                   capture_output=True, timeout=1800)
-    ours = json.loads(out.read_text())["trials"]
+    ours = _first_wave_here(tmp_path, ["--checkpoint", os.path.join(SHIPPED, "model_49.pt")])
     here = numerics_info()
 
     _, committed = _first_wave(REFERENCE)
@@ -94,12 +113,12 @@ def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
         warnings.warn(f"no committed evaluation was made on {here['cpu']} ({here['torch_cpu_capability']}): "
                       "only the outcome check ran")
         return
-    _, committed = _first_wave(same_cpu[0])
-    for a, b in zip(ours, committed):
-        for k in (*IDENTITY, "success", "reached_goal", "violation", "timeout", "contacts"):
-            assert a[k] == b[k], (a["trial"], k, a[k], b[k])
-        for k in ("time_to_goal_s", "peak_force_N", "impulse_Ns", "path_length_m"):
-            if b[k] is None:
-                assert a[k] is None, (a["trial"], k)
-            else:
-                assert abs(a[k] - b[k]) <= 1e-3 * max(1.0, abs(b[k])), (a["trial"], k, a[k], b[k])
+    _assert_same_trials(ours, _first_wave(same_cpu[0])[1])
+
+
+def test_path_follower_reproduces_its_committed_table_on_any_cpu(tmp_path):
+    """Without a network the whole rollout (crowd, contacts, robot, metrics) is the same on any CPU: the
+    path follower's first wave repeats its committed file (made on an Intel Xeon VM; repeated on an AMD
+    EPYC) bit for bit. A change to the physics, the crowd or the trial draw fails this."""
+    ours = _first_wave_here(tmp_path, ["--baseline", "follow"])
+    _assert_same_trials(ours, _first_wave("benchmarks/results/eval/baseline_follow_cpu360.json")[1])
