@@ -56,7 +56,7 @@ def make_inputs():
 
 
 def expected():
-    c, s = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    c = math.cos(math.radians(30.0))
     left0 = (2.0 - 0.2) / c - R_ROBOT               # left = (-s, c): reaches y = 2.0
     right0 = (0.2 + 1.5) / c - R_ROBOT              # right = (s, -c): reaches y = -1.5
     right1 = 3.0 - 0.5 * math.sqrt(2.0) - R_ROBOT   # pillar corner on the +x axis

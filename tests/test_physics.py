@@ -470,8 +470,7 @@ def _impact_rig(cases, geom: PedestrianGeometry, rc: RobotConfig, pc: Pedestrian
     rotation takes part. No gravity, no Newton contacts: the only force is kernels.contact's."""
     b = newton.ModelBuilder(gravity=(0.0, 0.0, 0.0))
     Dof = newton.ModelBuilder.JointDofConfig
-    nocol = newton.ModelBuilder.ShapeConfig(has_shape_collision=False, has_particle_collision=False,
-                                            collision_group=0)
+    nocol = dict(has_shape_collision=False, has_particle_collision=False, collision_group=0)
     robots, firsts = [], []
     leg_vol = math.pi * geom.leg_radius**2 * 2 * geom.leg_half_height + 4 / 3 * math.pi * geom.leg_radius**3
     x_touch = -(rc.radius_m + geom.leg_radius)
@@ -480,8 +479,7 @@ def _impact_rig(cases, geom: PedestrianGeometry, rc: RobotConfig, pc: Pedestrian
         r = b.add_link(xform=wp.transform((x_touch - 0.01, y, rc.height_m / 2), wp.quat_identity()))
         b.add_shape_cylinder(r, radius=rc.radius_m, half_height=rc.height_m / 2,
                              cfg=newton.ModelBuilder.ShapeConfig(
-                                 density=rc.mass_kg / (math.pi * rc.radius_m**2 * rc.height_m),
-                                 has_shape_collision=False, has_particle_collision=False, collision_group=0))
+                                 density=rc.mass_kg / (math.pi * rc.radius_m**2 * rc.height_m), **nocol))
         jr = b.add_joint_d6(-1, r, parent_xform=wp.transform((x_touch - 0.01, y, rc.height_m / 2), wp.quat_identity()),
                             linear_axes=[Dof(axis=newton.Axis.X), Dof(axis=newton.Axis.Y)],
                             angular_axes=[Dof(axis=newton.Axis.Z)])
@@ -493,8 +491,7 @@ def _impact_rig(cases, geom: PedestrianGeometry, rc: RobotConfig, pc: Pedestrian
             dens = m_leg / leg_vol if part == 1 else 100.0
             b.add_shape_capsule(body, xform=wp.transform((0.0, 0.0, geom.leg_offset_z), wp.quat_identity()),
                                 radius=geom.leg_radius, half_height=geom.leg_half_height,
-                                cfg=newton.ModelBuilder.ShapeConfig(density=dens, has_shape_collision=False,
-                                                                    has_particle_collision=False, collision_group=0))
+                                cfg=newton.ModelBuilder.ShapeConfig(density=dens, **nocol))
             j = b.add_joint_d6(-1, body, parent_xform=wp.transform(pos, wp.quat_identity()),
                                linear_axes=[Dof(axis=newton.Axis.X), Dof(axis=newton.Axis.Y)])
             b.add_articulation([j])
