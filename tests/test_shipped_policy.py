@@ -70,11 +70,19 @@ def _first_wave_here(tmp_path, method_args):
     return json.loads(out.read_text())["trials"]
 
 
-def _assert_same_trials(ours, committed):
-    """The same draws and rollouts: outcomes equal, measurements within 1e-3."""
+def _assert_same_draws(ours, committed):
+    """The same trials: numbers, hallways, episodes, crowd keys and head counts."""
     assert [t["trial"] for t in ours] == [t["trial"] for t in committed]
     for a, b in zip(ours, committed):
-        for k in (*IDENTITY, "success", "reached_goal", "violation", "timeout", "contacts"):
+        for k in IDENTITY:
+            assert a[k] == b[k], (a["trial"], k, a[k], b[k])
+
+
+def _assert_same_trials(ours, committed):
+    """The same draws and rollouts: outcomes equal, measurements within 1e-3."""
+    _assert_same_draws(ours, committed)
+    for a, b in zip(ours, committed):
+        for k in ("success", "reached_goal", "violation", "timeout", "contacts"):
             assert a[k] == b[k], (a["trial"], k, a[k], b[k])
         for k in ("time_to_goal_s", "peak_force_N", "impulse_Ns", "path_length_m"):
             if b[k] is None:
@@ -98,22 +106,20 @@ def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
     ours = _first_wave_here(tmp_path, ["--checkpoint", os.path.join(SHIPPED, "model_49.pt")])
     here = numerics_info()
 
-    _, committed = _first_wave(REFERENCE)
-    assert [t["trial"] for t in ours] == [t["trial"] for t in committed]
-    for a, b in zip(ours, committed):
-        for k in IDENTITY:
-            assert a[k] == b[k], (a["trial"], k, a[k], b[k])
+    refs = {p: _first_wave(p) for p in (REFERENCE, *SAME_COMMAND_OTHER_CPUS)}
+    committed = refs[REFERENCE][1]
+    _assert_same_draws(ours, committed)
     ours_only = sum(a["success"] and not b["success"] for a, b in zip(ours, committed))
     ref_only = sum(b["success"] and not a["success"] for a, b in zip(ours, committed))
     # measured on an AMD EPYC against the Intel file: 2 + 2 of 45 (and 7 with torch held to its scalar kernels)
     assert ours_only + ref_only <= 12 and mcnemar_exact_p(ours_only, ref_only) >= 0.01, (ours_only, ref_only)
 
-    same_cpu = [p for p in (REFERENCE, *SAME_COMMAND_OTHER_CPUS) if _made_on_this_kind_of_cpu(_first_wave(p)[0], here)]
+    same_cpu = [trials for meta, trials in refs.values() if _made_on_this_kind_of_cpu(meta, here)]
     if not same_cpu:
         warnings.warn(f"no committed evaluation was made on {here['cpu']} ({here['torch_cpu_capability']}): "
                       "only the outcome check ran")
         return
-    _assert_same_trials(ours, _first_wave(same_cpu[0])[1])
+    _assert_same_trials(ours, same_cpu[0])
 
 
 def test_path_follower_reproduces_its_committed_table_on_any_cpu(tmp_path):
