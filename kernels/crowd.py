@@ -41,6 +41,9 @@ TTC_MAX_ACCEL_MPS2 = wp.constant(5.0)       # per pair; keeps grazing encounters
 # Moussaid et al. 2009, Proc. R. Soc. B 276:2755). They steer for a point this far ahead on their lane.
 LANE_LOOKAHEAD_M = wp.constant(3.0)
 LANE_MIN_OFFSET_M = wp.constant(0.3)        # lanes keep this far right of the axis (no one walks the centre line)
+PED_FOOTPRINT_RADIUS_M = 0.2                # a person's social-force disc (torso 0.17 m; hips + legs span 0.17 m)
+TORSO_YAW_KP_NM_PER_RAD = 20.0              # walkers turn the torso to their walking direction (PD on yaw)
+TORSO_YAW_KD_NMS_PER_RAD = 5.0
 
 
 @wp.func
@@ -75,6 +78,42 @@ def anisotropy(lam: float, e: wp.vec2, n_from_other: wp.vec2):
     return lam + (1.0 - lam) * 0.5 * (1.0 + cos_phi)
 
 
+@wp.struct
+class SocialForceParams:
+    """The crowd model's constants (``CrowdConfig`` fields of the same names; ``params_from_config`` fills
+    it). tau, A and B are passed beside it: ``social_force_fit`` reads those three from an array."""
+    ped_mass_kg: float
+    ped_radius_m: float                 # footprint disc of a person
+    robot_radius_m: float
+    relaxation_time_s: float            # tau
+    repulsion_strength_N: float         # A, person-person
+    repulsion_range_m: float            # B
+    body_force_N_per_m: float           # k, body compression (people and walls)
+    wall_repulsion_strength_N: float
+    wall_repulsion_range_m: float
+    robot_repulsion_strength_N: float   # 0 acts as "the robot is not seen"
+    robot_repulsion_range_m: float
+    anisotropy: float                   # lambda: weight of what is behind
+    max_drive_force_N: float            # cap of the planar force
+    torso_yaw_kp: float                 # [N m / rad] turn the torso to the walking direction
+    torso_yaw_kd: float                 # [N m s / rad]
+
+
+def params_from_config(crowd, ped_mass_kg: float, robot_radius_m: float) -> SocialForceParams:
+    """The kernels' constants from a ``warpcrowd.config.CrowdConfig`` (the one place they are gathered)."""
+    p = SocialForceParams()
+    p.ped_mass_kg = ped_mass_kg
+    p.ped_radius_m = PED_FOOTPRINT_RADIUS_M
+    p.robot_radius_m = robot_radius_m
+    for name in ("relaxation_time_s", "repulsion_strength_N", "repulsion_range_m", "body_force_N_per_m",
+                 "wall_repulsion_strength_N", "wall_repulsion_range_m", "robot_repulsion_strength_N",
+                 "robot_repulsion_range_m", "anisotropy", "max_drive_force_N"):
+        setattr(p, name, float(getattr(crowd, name)))
+    p.torso_yaw_kp = TORSO_YAW_KP_NM_PER_RAD
+    p.torso_yaw_kd = TORSO_YAW_KD_NMS_PER_RAD
+    return p
+
+
 @wp.func
 def social_force_uncapped(
     w: int,
@@ -89,20 +128,10 @@ def social_force_uncapped(
     robot_body: wp.array(dtype=wp.int32),
     box_pose: wp.array2d(dtype=wp.vec3),
     box_half: wp.array2d(dtype=wp.vec3),
-    ped_mass: float,
-    ped_radius: float,
-    robot_radius: float,
+    p: SocialForceParams,
     tau: float,
     A: float,
     B: float,
-    k_body: float,
-    A_wall: float,
-    B_wall: float,
-    A_robot: float,
-    B_robot: float,
-    lam: float,
-    yaw_kp: float,
-    yaw_kd: float,
 ):
     """Social-force wrench on pedestrian i of world w before the force cap (zero if the slot is inactive).
 
@@ -125,7 +154,7 @@ def social_force_uncapped(
     flags = ped_flags[w, i]
     if (flags & FLAG_STANDING) != 0:
         v0 = wp.min(v0, dg / tau)
-    f = (e * v0 - vi) * (ped_mass / tau)
+    f = (e * v0 - vi) * (p.ped_mass_kg / tau)
     # other people
     for j in range(ped_active.shape[1]):
         if j == i or ped_active[w, j] == 0:
@@ -137,14 +166,14 @@ def social_force_uncapped(
         if d > TTC_RANGE_M or d < 1.0e-6:
             continue
         vj3 = wp.spatial_top(body_qd[bj])
-        f = f + time_to_collision_force(dvec, vi - wp.vec2(vj3[0], vj3[1]), 2.0 * ped_radius,
-                                        TTC_STRENGTH_M2_PER_S2, TTC_HORIZON_S) * ped_mass
+        f = f + time_to_collision_force(dvec, vi - wp.vec2(vj3[0], vj3[1]), 2.0 * p.ped_radius_m,
+                                        TTC_STRENGTH_M2_PER_S2, TTC_HORIZON_S) * p.ped_mass_kg
         if d > 3.0:
             continue
         n = dvec / d
-        overlap = 2.0 * ped_radius - d
-        mag = A * wp.exp(overlap / B) + k_body * wp.max(overlap, 0.0)
-        f = f + n * (mag * anisotropy(lam, e, n))
+        overlap = 2.0 * p.ped_radius_m - d
+        mag = A * wp.exp(overlap / B) + p.body_force_N_per_m * wp.max(overlap, 0.0)
+        f = f + n * (mag * anisotropy(p.anisotropy, e, n))
     # static geometry
     for b in range(box_pose.shape[1]):
         h = box_half[w, b]
@@ -163,8 +192,9 @@ def social_force_uncapped(
             n = dvec / dl
             if sd < 0.0:
                 n = -n
-        overlap = ped_radius - sd
-        mag = A_wall * wp.exp(overlap / B_wall) + k_body * wp.max(overlap, 0.0)
+        overlap = p.ped_radius_m - sd
+        mag = (p.wall_repulsion_strength_N * wp.exp(overlap / p.wall_repulsion_range_m)
+               + p.body_force_N_per_m * wp.max(overlap, 0.0))
         f = f + n * mag
     # the robot
     if (flags & FLAG_INATTENTIVE) == 0:
@@ -173,7 +203,9 @@ def social_force_uncapped(
         d = wp.length(dvec)
         if d > 1.0e-6 and d < 4.0:
             n = dvec / d
-            f = f + n * (A_robot * wp.exp((ped_radius + robot_radius - d) / B_robot) * anisotropy(lam, e, n))
+            gap = p.ped_radius_m + p.robot_radius_m - d
+            push = p.robot_repulsion_strength_N * wp.exp(gap / p.robot_repulsion_range_m)
+            f = f + n * (push * anisotropy(p.anisotropy, e, n))
     # walkers turn to face the walking direction (matters for where the legs are); standing people keep
     # their facing: one pushed aside does not turn round to face where it is pushed (only damped yaw)
     yaw = yaw_of(wp.transform_get_rotation(Xi))
@@ -184,7 +216,7 @@ def social_force_uncapped(
         elif dg > 0.3:
             heading = wp.atan2(e[1], e[0])
     omega = wp.spatial_bottom(body_qd[bi])[2]
-    tz = yaw_kp * wrap_angle(heading - yaw) - yaw_kd * omega
+    tz = p.torso_yaw_kp * wrap_angle(heading - yaw) - p.torso_yaw_kd * omega
     return wp.spatial_vector(wp.vec3(f[0], f[1], 0.0), wp.vec3(0.0, 0.0, tz))
 
 
@@ -212,27 +244,15 @@ def social_force_wrench(
     robot_body: wp.array(dtype=wp.int32),
     box_pose: wp.array2d(dtype=wp.vec3),
     box_half: wp.array2d(dtype=wp.vec3),
-    ped_mass: float,
-    ped_radius: float,
-    robot_radius: float,
+    p: SocialForceParams,
     tau: float,
     A: float,
     B: float,
-    k_body: float,
-    A_wall: float,
-    B_wall: float,
-    A_robot: float,
-    B_robot: float,
-    lam: float,
-    max_force: float,
-    yaw_kp: float,
-    yaw_kd: float,
 ):
-    """Social-force wrench on pedestrian i of world w, planar force capped at ``max_force`` [N]."""
+    """Social-force wrench on pedestrian i of world w, planar force capped at ``p.max_drive_force_N`` [N]."""
     return cap_planar_force(social_force_uncapped(
         w, i, body_q, body_qd, ped_first_body, ped_active, ped_flags, ped_goal, ped_desired_speed, robot_body,
-        box_pose, box_half, ped_mass, ped_radius, robot_radius, tau, A, B, k_body, A_wall, B_wall, A_robot,
-        B_robot, lam, yaw_kp, yaw_kd), max_force)
+        box_pose, box_half, p, tau, A, B), p.max_drive_force_N)
 
 
 @wp.kernel
@@ -247,28 +267,13 @@ def social_force(
     robot_body: wp.array(dtype=wp.int32),
     box_pose: wp.array2d(dtype=wp.vec3),
     box_half: wp.array2d(dtype=wp.vec3),
-    ped_mass: float,
-    ped_radius: float,
-    robot_radius: float,
-    tau: float,
-    A: float,
-    B: float,
-    k_body: float,
-    A_wall: float,
-    B_wall: float,
-    A_robot: float,
-    B_robot: float,
-    lam: float,
-    max_force: float,
-    yaw_kp: float,
-    yaw_kd: float,
+    p: SocialForceParams,
     ped_drive: wp.array2d(dtype=wp.spatial_vector),  # out: wrench on the torso, applied every substep
 ):
     w, i = wp.tid()
     ped_drive[w, i] = social_force_wrench(
         w, i, body_q, body_qd, ped_first_body, ped_active, ped_flags, ped_goal, ped_desired_speed, robot_body,
-        box_pose, box_half, ped_mass, ped_radius, robot_radius, tau, A, B, k_body, A_wall, B_wall, A_robot,
-        B_robot, lam, max_force, yaw_kp, yaw_kd)
+        box_pose, box_half, p, p.relaxation_time_s, p.repulsion_strength_N, p.repulsion_range_m)
 
 
 @wp.kernel
@@ -284,27 +289,15 @@ def social_force_fit(
     box_pose: wp.array2d(dtype=wp.vec3),
     box_half: wp.array2d(dtype=wp.vec3),
     fit_params: wp.array(dtype=float),              # (3,) relaxation time tau [s], A [N], B [m]
-    ped_mass: float,
-    ped_radius: float,
-    robot_radius: float,
-    k_body: float,
-    A_wall: float,
-    B_wall: float,
-    A_robot: float,
-    B_robot: float,
-    lam: float,
-    max_force: float,
-    yaw_kp: float,
-    yaw_kd: float,
+    p: SocialForceParams,                           # its tau, A and B are not read
     ped_drive: wp.array2d(dtype=wp.spatial_vector),
 ):
     """``social_force`` with tau, A and B read from an array, so that wp.Tape gives their gradients
-    (a kernel's scalar arguments get no adjoint); the same function computes the force."""
+    (a kernel's scalar and struct arguments get no adjoint); the same function computes the force."""
     w, i = wp.tid()
     ped_drive[w, i] = social_force_wrench(
         w, i, body_q, body_qd, ped_first_body, ped_active, ped_flags, ped_goal, ped_desired_speed, robot_body,
-        box_pose, box_half, ped_mass, ped_radius, robot_radius, fit_params[0], fit_params[1], fit_params[2],
-        k_body, A_wall, B_wall, A_robot, B_robot, lam, max_force, yaw_kp, yaw_kd)
+        box_pose, box_half, p, fit_params[0], fit_params[1], fit_params[2])
 
 
 @wp.kernel

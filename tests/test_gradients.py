@@ -26,10 +26,12 @@ from kernels import control as kcontrol  # noqa: E402
 from kernels import crowd as kcrowd  # noqa: E402
 from warpcrowd import differentiable as D  # noqa: E402
 from warpcrowd import rewards  # noqa: E402
-from warpcrowd.config import CameraConfig, RewardConfig  # noqa: E402
+from warpcrowd.config import CameraConfig, CrowdConfig, PedestrianBodyConfig, RewardConfig, RobotConfig  # noqa: E402
 
 DEV = "cpu"
 REL_TOL = 1e-2
+# the world's crowd constants (defaults: 75 kg people, 0.3 m robot, tau 0.5 s, A 1000 N, B 0.12 m, ...)
+SF_PARAMS = kcrowd.params_from_config(CrowdConfig(), PedestrianBodyConfig().mass_kg, RobotConfig().radius_m)
 
 D.enable_gradients()
 
@@ -135,7 +137,7 @@ def test_social_force_gradient_matches_finite_differences():
         with tape:
             wp.launch(kcrowd.social_force_fit, dim=(N, P), device=DEV, inputs=[
                 arrs[0], arrs[1], first, active, flags, arrs[2], arrs[3], robot, box_pose, box_half, arrs[4],
-                75.0, 0.2, 0.3, 1.2e5, 2000.0, 0.08, 1000.0, 0.3, 0.3, 400.0, 20.0, 5.0], outputs=[out])
+                SF_PARAMS], outputs=[out])
         loss = project(out, r)
         if not grad:
             return loss, None
@@ -166,11 +168,10 @@ def test_social_force_fit_equals_social_force():
               A(sc["box_half"], wp.vec3)]
     a = wp.zeros((N, P), dtype=wp.spatial_vector, device=DEV)
     b = wp.zeros((N, P), dtype=wp.spatial_vector, device=DEV)
-    wp.launch(kcrowd.social_force, dim=(N, P), device=DEV, inputs=common + [
-        75.0, 0.2, 0.3, 0.5, 1000.0, 0.12, 1.2e5, 2000.0, 0.08, 1000.0, 0.3, 0.3, 400.0, 20.0, 5.0], outputs=[a])
+    wp.launch(kcrowd.social_force, dim=(N, P), device=DEV, inputs=common + [SF_PARAMS], outputs=[a])
+    tau_A_B = [SF_PARAMS.relaxation_time_s, SF_PARAMS.repulsion_strength_N, SF_PARAMS.repulsion_range_m]
     wp.launch(kcrowd.social_force_fit, dim=(N, P), device=DEV, inputs=common + [
-        A(np.array([0.5, 1000.0, 0.12], np.float32), float),
-        75.0, 0.2, 0.3, 1.2e5, 2000.0, 0.08, 1000.0, 0.3, 0.3, 400.0, 20.0, 5.0], outputs=[b])
+        A(np.array(tau_A_B, np.float32), float), SF_PARAMS], outputs=[b])
     assert np.array_equal(a.numpy(), b.numpy())
     assert np.abs(a.numpy()).max() > 1.0
 

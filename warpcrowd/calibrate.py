@@ -47,7 +47,6 @@ from warpcrowd.config import ConfigError, CrowdConfig, PedestrianBodyConfig, Phy
 PARAM_NAMES = ("desired_speed_mean_mps", "relaxation_time_s", "repulsion_strength_N", "repulsion_range_m")
 BOUNDS = {"desired_speed_mean_mps": (0.8, 2.0), "relaxation_time_s": (0.2, 2.0),
           "repulsion_strength_N": (100.0, 5000.0), "repulsion_range_m": (0.03, 0.5)}
-PED_FOOTPRINT_RADIUS_M = 0.2    # the world's social-force body radius (warpcrowd.world)
 DEFAULT_DENSITIES = (0.5, 0.75, 1.0, 1.25, 1.5, 1.75)
 
 
@@ -156,6 +155,7 @@ class PeriodicCorridor:
         self.crowd = crowd or CrowdConfig()
         self.mass = PedestrianBodyConfig().mass_kg
         self.robot = RobotConfig()
+        self.sf_params = kcrowd.params_from_config(self.crowd, self.mass, self.robot.radius_m)
         self.dt = 1.0 / PhysicsConfig().physics_hz
         rng = np.random.default_rng(setup.seed)
         area = setup.width_m * setup.length_m
@@ -276,10 +276,7 @@ class PeriodicCorridor:
                     c.goal_reached_radius_m], outputs=[goal])
                 wp.launch(kcrowd.social_force_fit, dim=(N, P), device=dev, inputs=[
                     q, qd, self.first, self.active, self.flags, goal, v0, self.robot_body, self.box_pose,
-                    self.box_half, fit, self.mass, PED_FOOTPRINT_RADIUS_M, self.robot.radius_m,
-                    c.body_force_N_per_m, c.wall_repulsion_strength_N, c.wall_repulsion_range_m,
-                    c.robot_repulsion_strength_N, c.robot_repulsion_range_m, c.anisotropy, c.max_drive_force_N,
-                    20.0, 5.0], outputs=[drive])
+                    self.box_half, fit, self.sf_params], outputs=[drive])
                 wp.launch(integrate_periodic, dim=(N, P), device=dev, inputs=[
                     q, qd, self.first, drive, P, self.mass, self.dt, self.setup.length_m], outputs=[q1, qd1])
                 q, qd = q1, qd1

@@ -164,18 +164,13 @@ class ContactHorizon:
                             wall_impulse=z(N, float))
 
     def _physics_step_inputs(self, s, j, goal, lateral, direction, drive):
-        w, c, rc = self.world, self.world.cfg.crowd, self.world.cfg.robot
-        from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
-
+        w, c = self.world, self.world.cfg.crowd
         wp.launch(kcrowd.update_goals, dim=(w.num_worlds, w.max_peds), device=w.device, inputs=[
             s.body_q, w.ped_first_body, w.ped_active, w.ped_flags, w.ped_stream, lateral, direction,
             c.goal_reached_radius_m], outputs=[goal])
         wp.launch(kcrowd.social_force, dim=(w.num_worlds, w.max_peds), device=w.device, inputs=[
             s.body_q, s.body_qd, w.ped_first_body, w.ped_active, w.ped_flags, goal, w.ped_desired_speed,
-            w.robot_body, w.box_pose, w.box_half, w.ped_mass, PED_FOOTPRINT_RADIUS_M, rc.radius_m,
-            c.relaxation_time_s, c.repulsion_strength_N, c.repulsion_range_m, c.body_force_N_per_m,
-            c.wall_repulsion_strength_N, c.wall_repulsion_range_m, c.robot_repulsion_strength_N,
-            c.robot_repulsion_range_m, c.anisotropy, c.max_drive_force_N, 20.0, 5.0], outputs=[drive])
+            w.robot_body, w.box_pose, w.box_half, w.social_force_params], outputs=[drive])
 
     def _substep(self, s0, s1, contacts, drive, cmd_vel, cmd_yaw, force_slice, sensed_in, sensed_out):
         from warpcrowd.world import WALL_DAMPING_NS_PER_M, WALL_STIFFNESS_N_PER_M

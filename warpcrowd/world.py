@@ -32,7 +32,7 @@ _I = wp.quat_identity()
 
 SPAWN_SPACING_M = 0.45          # hexagonal spawn lattice pitch -> geometric limit 5.7 persons/m^2
 SPAWN_CLEARANCE_M = 0.25        # lattice points keep this far from walls (person radius + margin)
-PED_FOOTPRINT_RADIUS_M = 0.2    # social-force body radius (torso 0.17 m; hips + legs span 0.17 m)
+PED_FOOTPRINT_RADIUS_M = kcrowd.PED_FOOTPRINT_RADIUS_M   # social-force body radius of a person
 MAX_SPAWN_DENSITY_PPM2 = 1.0 / (SPAWN_SPACING_M**2 * math.sqrt(3) / 2)
 
 
@@ -190,6 +190,7 @@ class CrowdWorld:
         self.action_latency_steps = wp.zeros(self.num_worlds, dtype=wp.int32, device=dev)
         self.robot_inertia_z = 0.5 * self.robot_mass * rc.radius_m**2
         self.ped_mass = pc.mass_kg
+        self.social_force_params = kcrowd.params_from_config(cfg.crowd, self.ped_mass, rc.radius_m)
         self.solver = newton.solvers.SolverXPBD(model, iterations=cfg.physics.xpbd_iterations)
         # Broad phase and contact buffer by measurement (benchmarks/broad_phase.py, results/broad_phase_cpu.json):
         # SAP collides 2.2x faster than NxN here with identical contacts; the robot's contacts are our own kernel,
@@ -371,11 +372,8 @@ class CrowdWorld:
             self.ped_direction, c.goal_reached_radius_m], outputs=[self.ped_goal])
         wp.launch(kcrowd.social_force, dim=(self.num_worlds, self.max_peds), device=self.device, inputs=[
             s.body_q, s.body_qd, self.ped_first_body, self.ped_active, self.ped_flags, self.ped_goal,
-            self.ped_desired_speed, self.robot_body, self.box_pose, self.box_half, self.ped_mass,
-            PED_FOOTPRINT_RADIUS_M, self.cfg.robot.radius_m, c.relaxation_time_s, c.repulsion_strength_N,
-            c.repulsion_range_m, c.body_force_N_per_m, c.wall_repulsion_strength_N, c.wall_repulsion_range_m,
-            c.robot_repulsion_strength_N, c.robot_repulsion_range_m, c.anisotropy, c.max_drive_force_N,
-            20.0, 5.0], outputs=[self.ped_drive])
+            self.ped_desired_speed, self.robot_body, self.box_pose, self.box_half, self.social_force_params],
+            outputs=[self.ped_drive])
 
     def _substep_forces(self, s):
         rc = self.cfg.robot
