@@ -9,4 +9,4 @@ import warp as wp  # noqa: E402
 
 wp.config.log_level = wp.LOG_WARNING
 wp.config.enable_backward = False
-torch.set_num_threads(1)
+torch.set_num_threads(1)   # tiny tensors: more threads only add OpenMP hand-offs (20x slower convs on 2 vCPUs)

@@ -12,7 +12,6 @@ from physics_fixtures import forge_violations
 from warpcrowd.config import ConfigError, ConstraintConfig, CrowdConfig, SceneConfig, WarpCrowdConfig
 from warpcrowd.constraint import ViolationMultiplier
 
-torch.set_num_threads(1)
 wp.config.log_level = wp.LOG_WARNING
 
 

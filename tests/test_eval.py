@@ -49,14 +49,6 @@ SUMMARY_KEYS = ("success", "time_mean_s", "time_std_s", "goal_rate", "n", "conta
                 "violation_initiator", "robot_speed_at_violation_mean_mps", "violation_hit_person")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _load_script(name):
     spec = importlib.util.spec_from_file_location(f"_wc_{name}", os.path.join(ROOT, "train", f"{name}.py"))
     mod = importlib.util.module_from_spec(spec)

@@ -38,15 +38,6 @@ from warpcrowd.policy import (AuxCNNModel, PPOAux, WarpCrowdCNNModel, actor_io, 
                               split_actor_obs)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Tiny tensors: one thread avoids OpenMP hand-off costs (20x slower convs on a 2-vCPU VM)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 # ------------------------------------------------------------------------------------- synthetic env
 
 

@@ -7,7 +7,6 @@ import warp as wp
 
 from warpcrowd.config import ConfigError, CrowdConfig, RandomizationConfig, SceneConfig, WarpCrowdConfig
 
-torch.set_num_threads(1)
 wp.config.log_level = wp.LOG_WARNING
 
 

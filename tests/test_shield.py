@@ -12,7 +12,6 @@ import warp as wp
 from warpcrowd.config import (CameraConfig, ConfigError, CrowdConfig, SceneConfig, ShieldConfig, WarpCrowdConfig)
 from warpcrowd.shield import SeparationShield, allowed_closing_speed
 
-torch.set_num_threads(1)
 wp.config.log_level = wp.LOG_WARNING
 
 V_C, A, T = 0.45, 1.5, 0.1

@@ -10,7 +10,6 @@ import warp as wp
 from physics_fixtures import forge_violations
 from warpcrowd.config import ConfigError, CrowdConfig, SceneConfig, TaskConfig, WarpCrowdConfig
 
-torch.set_num_threads(1)
 wp.config.log_level = wp.LOG_WARNING
 
 
