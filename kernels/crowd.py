@@ -102,13 +102,12 @@ class SocialForceParams:
 def params_from_config(crowd, ped_mass_kg: float, robot_radius_m: float) -> SocialForceParams:
     """The kernels' constants from a ``warpcrowd.config.CrowdConfig`` (the one place they are gathered)."""
     p = SocialForceParams()
+    for name in SocialForceParams.vars:               # every field named as a CrowdConfig field is copied
+        if hasattr(crowd, name):
+            setattr(p, name, float(getattr(crowd, name)))
     p.ped_mass_kg = ped_mass_kg
     p.ped_radius_m = PED_FOOTPRINT_RADIUS_M
     p.robot_radius_m = robot_radius_m
-    for name in ("relaxation_time_s", "repulsion_strength_N", "repulsion_range_m", "body_force_N_per_m",
-                 "wall_repulsion_strength_N", "wall_repulsion_range_m", "robot_repulsion_strength_N",
-                 "robot_repulsion_range_m", "anisotropy", "max_drive_force_N"):
-        setattr(p, name, float(getattr(crowd, name)))
     p.torso_yaw_kp = TORSO_YAW_KP_NM_PER_RAD
     p.torso_yaw_kd = TORSO_YAW_KD_NMS_PER_RAD
     return p

@@ -1,6 +1,7 @@
 """The policy shipped in checkpoints/ loads safely on the CPU, acts, its exports agree with it, and its CPU
 evaluation reproduces the committed table (first wave of trials)."""
 
+import json
 import os
 
 import numpy as np
@@ -45,8 +46,6 @@ IDENTITY = ("layout", "episode", "rng_key", "num_pedestrians")           # the t
 
 
 def _first_wave(path):
-    import json
-
     with open(os.path.join(ROOT, path)) as f:
         d = json.load(f)
     return d["meta"], d["trials"][:45]
@@ -59,7 +58,6 @@ def _made_on_this_kind_of_cpu(meta, here):
 
 def _first_wave_here(tmp_path, method_args):
     """The first wave (45 trials at --num_envs 45) of the reference command, run here on the CPU."""
-    import json
     import subprocess
     import sys
 
