@@ -253,3 +253,33 @@ def test_parked_slots_solved_or_not_give_the_same_walkers(env):
     assert np.array_equal(trajectories[0][0], act)
     live = np.concatenate([bodies[act].ravel(), w.robot_body.numpy()])
     np.testing.assert_allclose(trajectories[0][1][live], trajectories[1][1][live], atol=1e-5)
+
+
+def test_start_ramp_scales_the_drive_command_from_zero_to_full_speed():
+    """robot.start_ramp_s: at control step k of an episode the velocity the drive is given is (k + 1) dt / T
+    times what the controller commanded, then the command itself from step T / dt on; a reset starts it again."""
+    from warpcrowd.config import RobotConfig
+    from warpcrowd.task import WarpCrowdEnv
+
+    env = WarpCrowdEnv(small_cfg(num_envs=2, peds=2, density=0.2, robot=RobotConfig(start_ramp_s=0.5)))
+    w, dt = env.world, env.step_dt
+    a = torch.tensor([[1.0, 0.0, 0.0], [0.5, 0.3, 0.0]])
+    factors = []
+    for _ in range(8):
+        w.set_actions(wp.from_torch(a.clone()))                 # the command as the controller gives it
+        raw = wp.to_torch(w.cmd_vel).clone()
+        k = env.episode_length_buf.clone()
+        env.step(a.clone())
+        ramped = wp.to_torch(w.cmd_vel)
+        assert raw.norm(dim=1).min() > 0.1
+        factor = ramped.norm(dim=1) / raw.norm(dim=1)
+        expected = torch.clamp((k.float() + 1.0) * dt / 0.5, max=1.0)
+        torch.testing.assert_close(factor, expected, atol=1e-5, rtol=0)
+        torch.testing.assert_close(ramped / ramped.norm(dim=1, keepdim=True), raw / raw.norm(dim=1, keepdim=True))
+        factors.append(factor[0].item())
+    assert factors[0] == pytest.approx(0.2, abs=1e-5) and factors[-1] == pytest.approx(1.0)
+    with torch.inference_mode():                               # world 1 starts a new episode: its ramp restarts
+        env._reset_worlds(torch.tensor([0, 1], dtype=torch.int32))
+    assert env.start_ramp_factor().tolist() == pytest.approx([1.0, 0.2])
+    with pytest.raises(ConfigError, match="robot.start_ramp_s"):
+        RobotConfig(start_ramp_s=-1.0).validate()

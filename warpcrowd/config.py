@@ -183,6 +183,9 @@ class RobotConfig(_Validated):
     # contact yield of the drive [m/s per N]: the velocity reference gives way to the force people exert on
     # the robot (v_ref = v_d + a F, kernels/control.py); 0 = the drive holds its command against a push
     contact_admittance_mps_per_N: float = 0.0
+    # soft start [s]: the drive's speed limit rises linearly from 0 to max_speed_mps over the first start_ramp_s
+    # of every episode (warpcrowd/task.py; any controller); 0 = off
+    start_ramp_s: float = 0.0
 
     def validate(self):
         _check("robot.radius_m", self.radius_m, 0.1, 1.0)
@@ -198,6 +201,7 @@ class RobotConfig(_Validated):
         _check("robot.bumper_stiffness_N_per_m", self.bumper_stiffness_N_per_m, 0.0, 1e7, lo_open=True)
         _check("robot.bumper_damping_Ns_per_m", self.bumper_damping_Ns_per_m, 0.0, 1e5)
         _check("robot.contact_admittance_mps_per_N", self.contact_admittance_mps_per_N, 0.0, 1.0)
+        _check("robot.start_ramp_s", self.start_ramp_s, 0.0, 60.0)
 
 
 @dataclass

@@ -217,6 +217,12 @@ class WarpCrowdEnv(VecEnv):
         s = self._path_cum[self._episode_row].gather(1, idx[:, None])[:, 0]
         return idx, s, dist, path, n
 
+    def start_ramp_factor(self) -> torch.Tensor:
+        """(N,) the share of the top speed the drive allows at this control step of each episode: (k + 1) dt / T,
+        capped at 1 (``robot.start_ramp_s`` = T; k = steps since the episode began)."""
+        ramp_s = self.cfg.robot.start_ramp_s
+        return ((self.episode_length_buf.float() + 1.0) * (self.step_dt / ramp_s)).clamp(max=1.0)
+
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
         return self._obs
@@ -231,6 +237,8 @@ class WarpCrowdEnv(VecEnv):
             late = wp.to_torch(w.action_latency_steps).bool()[:, None]
             a, self._pending_actions = torch.where(late, self._pending_actions, a).contiguous(), a
         w.set_actions(wp.from_torch(a))
+        if self.cfg.robot.start_ramp_s > 0.0:        # soft start: scales the drive's velocity command in place
+            wp.to_torch(w.cmd_vel).mul_(self.start_ramp_factor()[:, None])
         if self.shield is not None:                   # scales the drive's velocity command in place
             self.shield.apply(wp.to_torch(w.cmd_vel), self.robot_pose()[0], self.depth.history_5d)
             self._shield_sum += self.shield.last_active.float().mean()
