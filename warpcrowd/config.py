@@ -183,8 +183,8 @@ class RobotConfig(_Validated):
     # contact yield of the drive [m/s per N]: the velocity reference gives way to the force people exert on
     # the robot (v_ref = v_d + a F, kernels/control.py); 0 = the drive holds its command against a push
     contact_admittance_mps_per_N: float = 0.0
-    # soft start [s]: the drive's speed limit rises linearly from 0 to max_speed_mps over the first start_ramp_s
-    # of every episode (warpcrowd/task.py; any controller); 0 = off
+    # soft start [s]: over the first start_ramp_s of every episode the controller's velocity command is scaled by
+    # a factor rising linearly from 0 to 1 (warpcrowd/task.py; any controller); 0 = off
     start_ramp_s: float = 0.0
 
     def validate(self):

@@ -218,8 +218,8 @@ class WarpCrowdEnv(VecEnv):
         return idx, s, dist, path, n
 
     def start_ramp_factor(self) -> torch.Tensor:
-        """(N,) the share of the top speed the drive allows at this control step of each episode: (k + 1) dt / T,
-        capped at 1 (``robot.start_ramp_s`` = T; k = steps since the episode began)."""
+        """(N,) the factor on the velocity command at this control step of each episode: (k + 1) dt / T, capped
+        at 1 (``robot.start_ramp_s`` = T; k = steps since the episode began)."""
         ramp_s = self.cfg.robot.start_ramp_s
         return ((self.episode_length_buf.float() + 1.0) * (self.step_dt / ramp_s)).clamp(max=1.0)
 
