@@ -43,10 +43,12 @@ RECORD_KEYS = ("density", "seed", "trial", "layout", "success", "reached_goal", 
                "contacts", "time_in_contact_s", "impulse_Ns", "path_length_m", "min_distance_m", "failure_cause",
                "contact", "p95_force_N", "region_force_ratio", "max_simultaneous_contacts", "freezing_rate",
                "path_length_ratio", "intrusion_time_s", "jerk_rms_mps3", "violation_initiator", "robot_approach_mps",
-               "person_approach_mps", "robot_speed_at_violation_mps", "hit_person")
+               "person_approach_mps", "robot_speed_at_violation_mps", "hit_person", "violation_bearing_deg",
+               "violation_sector")
 SUMMARY_KEYS = ("success", "time_mean_s", "time_std_s", "goal_rate", "n", "contact_rate", "failure_causes",
                 "freezing_rate_mean", "p95_force_mean_N", "region_force_ratio_max", "jerk_rms_mean_mps3",
-                "violation_initiator", "robot_speed_at_violation_mean_mps", "violation_hit_person")
+                "violation_initiator", "robot_speed_at_violation_mean_mps", "violation_hit_person",
+                "violation_sector", "violation_sector_person_initiated")
 
 
 def _load_script(name):
@@ -477,6 +479,11 @@ def test_hit_person_is_the_crowd_class_of_whoever_took_the_force():
     assert hit and set(hit) == {expected}, hit
     assert all(r["hit_person"] is None for r in recs if not r["violation"])
     assert ev.summarize(recs)["violation_hit_person"][expected] == len(hit)
+    # every violation has a bearing, and its sector is the one the bearing names
+    for r in (r for r in recs if r["violation"]):
+        b = abs(r["violation_bearing_deg"])
+        assert r["violation_sector"] == ("front" if b <= 45 else "side" if b <= 135 else "rear")
+    assert sum(ev.summarize(recs)["violation_sector"].values()) == len(hit)
     assert [ev.person_class(f) for f in (0, 1, 2, 3)] == ["attentive", "standing", "inattentive", "standing"]
 
 
@@ -497,6 +504,20 @@ def test_contact_approach_names_who_closed_the_gap():
     c2 = ev.contact_approach((0.0, 0.0), (-0.3, 0.0), (0.6, 0.0), (0.5, 0.0), dt)
     assert c2["initiator"] == "person" and c2["robot_approach_mps"] == 0.0
     assert c2["person_approach_mps"] == pytest.approx(1.0)
+
+
+def test_contact_bearing_in_the_body_frame():
+    # analytic: a robot at (1, 2) facing +y (yaw 90 deg); a person 0.5 m in the given world direction
+    def at(world_deg, yaw_deg=90.0):
+        a = math.radians(world_deg)
+        return ev.contact_bearing((1.0, 2.0, math.radians(yaw_deg)), (1.0 + 0.5 * math.cos(a), 2.0 + 0.5 * math.sin(a)))
+    assert at(90.0) == {"bearing_deg": pytest.approx(0.0, abs=1e-9), "sector": "front"}
+    assert at(180.0)["bearing_deg"] == pytest.approx(90.0) and at(180.0)["sector"] == "side"      # on its left
+    assert at(0.0)["bearing_deg"] == pytest.approx(-90.0) and at(0.0)["sector"] == "side"         # on its right
+    assert at(-90.0) == {"bearing_deg": pytest.approx(180.0), "sector": "rear"}                 # behind: +180, not -180
+    assert at(90.0 + 44.0)["sector"] == "front" and at(90.0 + 46.0)["sector"] == "side"
+    assert at(90.0 - 136.0)["sector"] == "rear" and at(90.0 - 134.0)["sector"] == "side"
+    assert at(90.0 + 30.0, yaw_deg=90.0 + 720.0)["bearing_deg"] == pytest.approx(30.0)           # yaw wraps
 
 
 def test_summary_bins_and_std():

@@ -24,7 +24,7 @@ peak_force_N, p95_force_N, contacts, contact, time_in_contact_s, impulse_Ns, reg
 max_simultaneous_contacts, freezing_rate, path_length_m, path_length_ratio, min_distance_m,
 intrusion_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s, and for violations
 violation_initiator, robot_approach_mps, person_approach_mps, robot_speed_at_violation_mps
-(:func:`contact_approach`) and hit_person (``attentive`` / ``inattentive`` / ``standing``: the crowd-model class
+(:func:`contact_approach`), violation_bearing_deg and violation_sector (:func:`contact_bearing`) and hit_person (``attentive`` / ``inattentive`` / ``standing``: the crowd-model class
 of the person who took the violating force, :func:`person_class`).
 
 Failure attribution for trials with a violation (:func:`classify_failure`): ``sensing`` when the body part
@@ -402,6 +402,29 @@ def contact_approach(robot_xy, robot_vel, ped_xy_prev, ped_xy, dt: float) -> dic
             "initiator": "robot" if robot >= person else "person"}
 
 
+BEARING_SECTORS: tuple[str, ...] = ("front", "side", "rear")
+
+
+def contact_bearing(robot_pose, ped_xy) -> dict:
+    """Where on the robot a violation came from: the hit person's bearing in the robot's body frame.
+
+    ``robot_pose``: the robot's (x, y, yaw) and ``ped_xy`` the hit person's torso (x, y), both at the control
+    step before the violation. The bearing is the angle from the body's heading (the axis the main camera
+    looks along) to the person, counter-clockwise positive, in (-180, 180] degrees; the ``sector`` is
+    ``front`` (|bearing| <= 45 deg), ``side`` (45-135 deg) or ``rear`` (> 135 deg). Together with the
+    initiator it says whether a person walked into the robot where it looks or where it is blind.
+    """
+    x, y, yaw = (float(v) for v in np.asarray(robot_pose, np.float64)[:3])
+    p = np.asarray(ped_xy, np.float64)[:2]
+    ang = math.atan2(p[1] - y, p[0] - x) - yaw
+    deg = math.degrees(math.atan2(math.sin(ang), math.cos(ang)))
+    if deg == -180.0:
+        deg = 180.0
+    a = abs(deg)
+    sector = "front" if a <= 45.0 else ("side" if a <= 135.0 else "rear")
+    return {"bearing_deg": deg, "sector": sector}
+
+
 # ------------------------------------------------------------------------------------------ rollouts
 
 
@@ -704,6 +727,7 @@ class _EvalContext:
             "failure_cause": None, "failure_part": None, "hit_part_last_seen_s": None,
             "violation_initiator": None, "robot_approach_mps": None, "person_approach_mps": None,
             "robot_speed_at_violation_mps": None, "hit_person": None,
+            "violation_bearing_deg": None, "violation_sector": None,
         }
         if violated and not blow:
             fa = self._attribute(i, h)
@@ -714,6 +738,7 @@ class _EvalContext:
             rec["robot_approach_mps"], rec["person_approach_mps"] = ap["robot_approach_mps"], ap["person_approach_mps"]
             rec["robot_speed_at_violation_mps"] = ap["robot_speed_mps"]
             rec["hit_person"] = person_class(int(h["viol_flags"][i]))
+            rec["violation_bearing_deg"], rec["violation_sector"] = fa["bearing"]["bearing_deg"], fa["bearing"]["sector"]
         return rec
 
     def _astar_reference_m(self, spec: TrialSpec) -> float:
@@ -753,6 +778,7 @@ class _EvalContext:
         # pre-impact approach speeds: the step before the violation and the one before that (torso = body 0)
         out["approach"] = contact_approach(h["pose_h"][sv - 1, i, :2], h["vel_h"][sv - 1, i], hist[max(K - 3, 0)][0, :2],
                                            hist[K - 2][0, :2], self.dt)
+        out["bearing"] = contact_bearing(h["pose_h"][sv - 1, i], hist[K - 2][0, :2])
         out["last_seen_s"] = None
         part = out["part_index"]
         for k in range(K - 2, -1, -1):                    # back from the step before the violation
@@ -822,6 +848,11 @@ def summarize(records: Sequence[dict]) -> dict:
                                  and r.get("hit_part_last_seen_s") is None),
         # who closed the gap just before each violation (contact_approach)
         "violation_initiator": {k: sum(1 for r in viol if r.get("violation_initiator") == k) for k in ("robot", "person")},
+        # where on the robot each violation came from (contact_bearing), and who closed the gap there
+        "violation_sector": {k: sum(1 for r in viol if r.get("violation_sector") == k) for k in BEARING_SECTORS},
+        "violation_sector_person_initiated": {k: sum(1 for r in viol if r.get("violation_sector") == k
+                                                     and r.get("violation_initiator") == "person")
+                                              for k in BEARING_SECTORS},
         "robot_speed_at_violation_mean_mps": _mean([r.get("robot_speed_at_violation_mps") for r in viol]),
         # the crowd-model class of the person who took each violating force (person_class)
         "violation_hit_person": {k: sum(1 for r in viol if r.get("hit_person") == k)
