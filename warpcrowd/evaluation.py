@@ -24,8 +24,9 @@ peak_force_N, p95_force_N, contacts, contact, time_in_contact_s, impulse_Ns, reg
 max_simultaneous_contacts, freezing_rate, path_length_m, path_length_ratio, min_distance_m,
 intrusion_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s, and for violations
 violation_initiator, robot_approach_mps, person_approach_mps, robot_speed_at_violation_mps
-(:func:`contact_approach`), violation_bearing_deg and violation_sector (:func:`contact_bearing`) and hit_person (``attentive`` / ``inattentive`` / ``standing``: the crowd-model class
-of the person who took the violating force, :func:`person_class`).
+(:func:`contact_approach`), violation_bearing_deg and violation_sector (:func:`contact_bearing`) and hit_person
+(``attentive`` / ``inattentive`` / ``standing``: the crowd-model class of the person who took the violating
+force, :func:`person_class`).
 
 Failure attribution for trials with a violation (:func:`classify_failure`): ``sensing`` when the body part
 that took the violating force had no sample point inside any camera's frustum at the control step before
@@ -738,7 +739,8 @@ class _EvalContext:
             rec["robot_approach_mps"], rec["person_approach_mps"] = ap["robot_approach_mps"], ap["person_approach_mps"]
             rec["robot_speed_at_violation_mps"] = ap["robot_speed_mps"]
             rec["hit_person"] = person_class(int(h["viol_flags"][i]))
-            rec["violation_bearing_deg"], rec["violation_sector"] = fa["bearing"]["bearing_deg"], fa["bearing"]["sector"]
+            rec["violation_bearing_deg"] = fa["bearing"]["bearing_deg"]
+            rec["violation_sector"] = fa["bearing"]["sector"]
         return rec
 
     def _astar_reference_m(self, spec: TrialSpec) -> float:
