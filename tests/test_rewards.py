@@ -1,4 +1,4 @@
-"""The approach reward term: the robot's own speed into a person within reach, against hand-computed cases."""
+"""The approach and blind-motion reward terms, against hand-computed cases (and the evaluation's blind_motion)."""
 
 import math
 
@@ -43,3 +43,52 @@ def test_approach_term_is_the_excess_over_the_safe_speed():
 def test_approach_scale_must_be_a_penalty():
     with pytest.raises(ConfigError, match="reward.approach"):
         RewardConfig(approach=1.0).validate()
+
+
+HALF_HFOV = math.radians(87.0) / 2    # the default camera's half angle
+
+
+def blind(vel, yaw, cam_yaws=(0.0,)):
+    return rewards.blind_speed(torch.tensor([vel], dtype=torch.float32), torch.tensor([yaw]),
+                               torch.tensor(cam_yaws), HALF_HFOV)[0].item()
+
+
+def test_blind_speed_hand_computed():
+    assert blind((1.0, 0.0), 0.0) == 0.0                                  # straight ahead: seen
+    assert blind((0.0, -0.5), 0.0) == pytest.approx(0.5)                  # sideways right: not seen
+    d = math.radians(43.0)                                                # just inside / outside the 43.5 deg edge
+    assert blind((math.cos(d), -math.sin(d)), 0.0) == 0.0
+    d = math.radians(44.0)
+    assert blind((math.cos(d), -math.sin(d)), 0.0) == pytest.approx(1.0, rel=1e-6)
+    assert blind((0.0, 0.8), math.pi / 2) == 0.0                          # facing +y, driving +y: seen
+    assert blind((0.8, 0.0), math.pi / 2) == pytest.approx(0.8)           # facing +y, driving +x: its right side
+    assert blind((-0.6, 0.0), math.pi) == 0.0                             # yaw wraps: facing -x, driving -x
+    assert blind((-0.6, 0.0), 0.0, cam_yaws=(0.0, math.pi)) == 0.0        # a rear camera sees backwards
+    assert blind((0.0, 0.0), 0.0) == 0.0                                  # standing still
+
+
+def test_blind_speed_agrees_with_the_evaluations_blind_motion():
+    """The reward and the evaluation's blind_motion_rate (numpy, evaluation.blind_motion) judge the same steps."""
+    from warpcrowd.config import CameraConfig
+    from warpcrowd.evaluation import blind_motion
+    from warpcrowd.sensors import CameraRig
+    g = torch.Generator().manual_seed(0)
+    vel = torch.rand((500, 2), generator=g) * 2.0 - 1.0
+    yaw = torch.rand(500, generator=g) * 10.0 - 5.0
+    rig = CameraRig(CameraConfig())
+    speed = rewards.blind_speed(vel, yaw, torch.tensor([m.yaw_offset_rad for m in rig.mounts]), 0.5 * rig.hfov_rad)
+    moving_blind = blind_motion(vel.numpy(), yaw.numpy(), rig, min_speed_mps=rewards.BLIND_SAFE_SPEED_MPS)
+    assert moving_blind.sum() > 50 and (~moving_blind).sum() > 50         # both kinds of step occur
+    assert ((speed > rewards.BLIND_SAFE_SPEED_MPS).numpy() == moving_blind).all()
+
+
+def test_blind_motion_term_is_the_excess_over_the_safe_speed():
+    ctx = rewards.StepContext(*(torch.zeros(3) for _ in range(5)), torch.zeros(3, 3), torch.zeros(3, 3),
+                              blind_speed_mps=torch.tensor([0.0, 0.2, 1.0]))
+    cfg = RewardConfig(**{f: 0.0 for f in ("progress", "path_deviation", "disturbance", "violation", "goal",
+                                           "time", "action_rate")}, blind_motion=-0.5)
+    total, terms = rewards.compute(cfg, ctx)
+    assert list(terms) == ["blind_motion"]
+    torch.testing.assert_close(total, torch.tensor([0.0, 0.0, -0.5 * (1.0 - rewards.BLIND_SAFE_SPEED_MPS)]))
+    with pytest.raises(ConfigError, match="reward.blind_motion"):
+        RewardConfig(blind_motion=0.5).validate()

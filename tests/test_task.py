@@ -283,3 +283,39 @@ def test_start_ramp_scales_the_drive_command_from_zero_to_full_speed():
     assert env.start_ramp_factor().tolist() == pytest.approx([1.0, 0.2])
     with pytest.raises(ConfigError, match="robot.start_ramp_s"):
         RobotConfig(start_ramp_s=-1.0).validate()
+
+
+def test_blind_motion_reward_charges_sideways_driving(monkeypatch):
+    """Switched on, the blind-motion term charges each world its own speed beyond 0.2 m/s where no camera looks,
+    judged from the robot's state after the step by the evaluation's numpy blind_motion (a second implementation)."""
+    from warpcrowd import rewards
+    from warpcrowd.config import RewardConfig
+    from warpcrowd.evaluation import blind_motion
+    from warpcrowd.sensors import CameraRig
+    from warpcrowd.task import WarpCrowdEnv
+
+    env = WarpCrowdEnv(small_cfg(reward=RewardConfig(blind_motion=-1.0)))
+
+    seen = {}
+    compute = rewards.compute
+
+    def spy(reward_cfg, ctx):
+        total, terms = compute(reward_cfg, ctx)
+        seen.update(terms)
+        return total, terms
+
+    monkeypatch.setattr("warpcrowd.task.reward_terms.compute", spy)
+    rig = CameraRig(env.cfg.camera)
+    for a1, blind_expected in ((-0.5, True), (0.0, False)):   # heading 90 deg right of the camera, then straight on
+        charged = []
+        for _ in range(8):
+            _, _, dones, _ = env.step(torch.tensor([[1.0, a1, 0.0]] * 4))
+            pose, vel = env.robot_pose()
+            keep = (dones == 0).numpy()
+            speed = torch.linalg.norm(vel[:, :2], dim=-1).numpy()
+            moving_blind = blind_motion(vel[:, :2].numpy(), pose[:, 2].numpy(), rig, rewards.BLIND_SAFE_SPEED_MPS)
+            expect = -np.where(moving_blind, speed - rewards.BLIND_SAFE_SPEED_MPS, 0.0)
+            np.testing.assert_allclose(seen["blind_motion"].numpy()[keep], expect[keep], atol=1e-5)
+            charged.append(float(-seen["blind_motion"][torch.from_numpy(keep)].sum()))
+        # once up to speed, or once the sideways motion left over from the first phase has died out
+        assert (sum(charged[-3:]) > 0.5) == blind_expected, charged

@@ -4,7 +4,8 @@ The paper's minimal task: 1) follow the coarse global path, 2) minimise disturba
 130 N (ISO/TS 15066 lower-leg pain threshold), so the policy can reason about tolerable contact. On top:
 a violation penalty (the episode ends), a goal bonus, a per-step time cost, an action-rate
 (smoothness) cost and, off by default, an approach cost (the robot's own speed into a person it is about
-to touch, beyond a safe speed); a term whose scale is 0 is switched off and not computed.
+to touch, beyond a safe speed) and a blind-motion cost (its speed in a direction no camera sees); a term whose
+scale is 0 is switched off and not computed.
 Rewards are per control step (0.1 s); the total is the sum of scale * term.
 """
 
@@ -15,11 +16,17 @@ from dataclasses import dataclass
 
 import torch
 
+from warpcrowd.sensors import heading_in_view
+
 # The approach term: people whose footprint is within APPROACH_GAP_M of the robot's rim count as about to be
 # touched; driving into them faster than APPROACH_SAFE_SPEED_MPS costs. 0.3 m/s into a standing person peaks
 # near 74 N, about half the 130 N threshold (docs/contact_model.md: 0 / 74 / 148 N at 0 / 0.3 / 0.6 m/s).
 APPROACH_GAP_M = 0.3
 APPROACH_SAFE_SPEED_MPS = 0.3
+# The blind-motion term: speed beyond BLIND_SAFE_SPEED_MPS in a direction outside every camera's horizontal field
+# of view costs. The same 0.2 m/s counts a step as moving in the evaluation's blind_motion_rate
+# (evaluation.BLIND_MOTION_MIN_SPEED_MPS), so the cost aims at what that rate measures.
+BLIND_SAFE_SPEED_MPS = 0.2
 
 
 @dataclass
@@ -33,6 +40,8 @@ class StepContext:
     prev_actions: torch.Tensor       # (N, 3)
     closing_speed_mps: torch.Tensor | None = None  # (N,) robot's fastest approach to anyone within
                                                    # APPROACH_GAP_M [m/s] (closing_speed); only when needed
+    blind_speed_mps: torch.Tensor | None = None    # (N,) robot speed if it moves where no camera looks, else 0
+                                                   # [m/s] (blind_speed); only when needed
 
 
 def progress(c: StepContext):
@@ -72,9 +81,16 @@ def approach(c: StepContext):
     return (c.closing_speed_mps - APPROACH_SAFE_SPEED_MPS).clamp(min=0.0)
 
 
+def blind_motion(c: StepContext):
+    """The robot's speed in a direction no camera sees, beyond BLIND_SAFE_SPEED_MPS [m/s]: the shipped policy's
+    robot-initiated violations sit 25-75 deg right of its camera's axis (train/RESULTS.md, "Where on the robot the
+    violations come from"); this asks it to turn its camera to where it drives (it has the yaw action for that)."""
+    return (c.blind_speed_mps - BLIND_SAFE_SPEED_MPS).clamp(min=0.0)
+
+
 TERMS = {"progress": progress, "path_deviation": path_deviation, "disturbance": disturbance,
          "violation": violation, "goal": goal, "time": time, "action_rate": action_rate,
-         "approach": approach}
+         "approach": approach, "blind_motion": blind_motion}
 
 
 def active_terms(reward_cfg) -> list[str]:
@@ -92,6 +108,16 @@ def closing_speed(robot_xy, robot_vel_xy, ped_xy, ped_active, contact_dist_m: fl
     near = ped_active & (dist < contact_dist_m + APPROACH_GAP_M)
     toward = (rel * robot_vel_xy[:, None, :]).sum(-1) / dist.clamp(min=1e-6)
     return torch.where(near, toward, torch.zeros_like(toward)).amax(dim=1).clamp(min=0.0)
+
+
+def blind_speed(robot_vel_xy, robot_yaw, camera_yaws_rad, half_hfov_rad: float):
+    """(N,) the robot's planar speed [m/s] where its direction of motion lies outside every camera's horizontal
+    field of view (sensors.heading_in_view, as the shield and the evaluation judge it), else 0.
+
+    robot_vel_xy (N, 2) world frame [m/s]; robot_yaw (N,) [rad]; camera_yaws_rad (C,) mount yaws in the robot frame."""
+    heading = torch.atan2(robot_vel_xy[:, 1], robot_vel_xy[:, 0]) - robot_yaw
+    speed = torch.linalg.norm(robot_vel_xy, dim=-1)
+    return torch.where(heading_in_view(heading, camera_yaws_rad, half_hfov_rad), torch.zeros_like(speed), speed)
 
 
 def compute(reward_cfg, ctx: StepContext):

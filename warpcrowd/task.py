@@ -134,6 +134,7 @@ class WarpCrowdEnv(VecEnv):
             raise ValueError("shield.enabled needs the depth camera (render_depth=True): it reads the depth history")
         self.shield = SeparationShield(cfg, N, dev) if cfg.shield.enabled else None   # off by default
         self._shield_sum = torch.zeros((), device=dev)
+        self._cam_yaw = torch.tensor([m.yaw_offset_rad for m in self.depth.rig.mounts], dtype=torch.float32, device=dev)
         all_mask = torch.ones(N, dtype=torch.int32, device=dev)
         self._reset_worlds(all_mask)
         self._render_and_label(all_mask)
@@ -261,10 +262,13 @@ class WarpCrowdEnv(VecEnv):
             ped_xy, _, active = self.pedestrian_state()
             closing = reward_terms.closing_speed(pose[:, :2], vel[:, :2], ped_xy, active,
                                                  cfg.robot.radius_m + PED_FOOTPRINT_RADIUS_M)
+        blind = None
+        if cfg.reward.blind_motion != 0.0:
+            blind = reward_terms.blind_speed(vel[:, :2], pose[:, 2], self._cam_yaw, 0.5 * self.depth.rig.hfov_rad)
         ctx = reward_terms.StepContext(progress_delta_m=(s - self.progress_m).clamp(-1.0, 1.0), path_distance_m=dev_m,
                                        force_ratio=ratio, violation=violation, reached=reached,
                                        actions=self.actions, prev_actions=self.prev_actions,
-                                       closing_speed_mps=closing)
+                                       closing_speed_mps=closing, blind_speed_mps=blind)
         rew, terms = reward_terms.compute(cfg.reward, ctx)
         if self.constraint.enabled:
             terms["violation_multiplier"] = self.constraint.penalty(violation)
