@@ -6,11 +6,16 @@ frame); a2 -> desired camera heading psi_d = yaw + (pi / 4) * a2 [rad]. The pape
 xdot_d = v_d (cos theta_d, sin theta_d) in the world frame. The PD controller below tracks xdot_d and psi_d
 with the drive's force and torque limits (mass * a_max, inertia * alpha_max): a fast robot that is told
 to stop still needs v^2 / (2 a_max) to do so, which is where the paper's "mechanical failures" come from.
+With ``heading_follows_motion`` (robot.heading_follows_motion, off by default) a2 is ignored and psi_d = theta_d
+while the robot is told to move: the camera turns to where the robot drives.
 """
 
 import warp as wp
 
 from kernels.geometry import wrap_angle, yaw_of
+
+# heading_follows_motion: below this share of the top speed the commanded direction does not steer the camera
+MOVING_FRACTION = wp.constant(0.05)
 
 
 @wp.kernel
@@ -19,6 +24,7 @@ def actions_to_command(
     body_q: wp.array(dtype=wp.transform),
     robot_body: wp.array(dtype=wp.int32),
     max_speed: float,
+    heading_follows_motion: int,                    # 1: psi_d = theta_d (look where it drives), a2 ignored
     # outputs
     cmd_vel: wp.array(dtype=wp.vec2),               # world-frame desired velocity [m/s]
     cmd_yaw: wp.array(dtype=float),                 # desired yaw [rad]
@@ -38,7 +44,12 @@ def actions_to_command(
     v_d = 0.5 * (a[0] + 1.0) * max_speed
     theta = yaw + wp.pi * a[1]
     cmd_vel[w] = wp.vec2(v_d * wp.cos(theta), v_d * wp.sin(theta))
-    cmd_yaw[w] = wrap_angle(yaw + 0.25 * wp.pi * a[2])
+    psi = yaw + 0.25 * wp.pi * a[2]
+    if heading_follows_motion != 0:
+        psi = yaw                                   # told to stand still: keep looking where it looks
+        if v_d > MOVING_FRACTION * max_speed:
+            psi = theta
+    cmd_yaw[w] = wrap_angle(psi)
 
 
 @wp.kernel

@@ -207,7 +207,7 @@ def test_robot_command_and_pd_drive_gradient():
         sensed = wp.array(f_np, dtype=wp.vec2, device=DEV, requires_grad=grad)
         tape = wp.Tape()
         with tape:
-            wp.launch(kcontrol.actions_to_command, dim=N, device=DEV, inputs=[act, q_w, robot, 1.2],
+            wp.launch(kcontrol.actions_to_command, dim=N, device=DEV, inputs=[act, q_w, robot, 1.2, 0],
                       outputs=[cmd, yaw, clean, bad])
             wp.launch(kcontrol.robot_pd_drive, dim=N, device=DEV, inputs=[
                 q_w, qd_w, robot, cmd, yaw, 40.0, 1.8, rc["kp"], rc["amax"], rc["hkp"], rc["hkd"], rc["wmax"],

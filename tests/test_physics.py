@@ -603,3 +603,34 @@ def test_bad_actions_are_zeroed_and_counted_and_bad_config_raises():
         RobotConfig(max_speed_mps=-0.5)
     with pytest.raises(ConfigError, match="crowd.density_ppm2"):
         CrowdConfig(density_ppm2=9.0)
+
+
+@pytest.mark.parametrize("follow", [False, True])
+def test_heading_follows_motion_points_the_camera_where_the_robot_drives(follow):
+    """a1 = -0.5 asks for motion 90 deg right of the camera. With robot.heading_follows_motion the camera heading
+    target is that direction (a2 ignored), held at the current yaw when told to stand still; without it, a2 sets it
+    (psi_d = yaw + pi / 4 * a2). Then, in the world, the PD turns the camera to within 10 deg of the motion."""
+    yaw0 = 0.3
+    lay = F.corridor_layout(6.0, 8.0)
+    cfg = F.make_config(3, crowd=dict(max_pedestrians=1, density_ppm2=0.0), robot=dict(heading_follows_motion=follow))
+    world = F.make_world(cfg, [lay], F.straight_episodes(1, start_xy=(0.0, 0.0), goal_xy=(3.0, 0.0), start_yaw=yaw0))
+    world.reset_all()
+    acts = np.array([[1.0, -0.5, 0.7], [-1.0, -0.5, 0.7], [0.0, 0.25, -0.4]], np.float32)
+    world.set_actions(wp.array(acts, dtype=float, device=DEV))
+    theta = yaw0 + math.pi * acts[:, 1]
+    expect = theta if follow else yaw0 + 0.25 * math.pi * acts[:, 2]
+    if follow:
+        expect[1] = yaw0                                              # a0 = -1: standing still
+    np.testing.assert_allclose(world.cmd_yaw.numpy(), expect, atol=1e-5)
+    np.testing.assert_allclose(world.cmd_vel.numpy()[0], 1.2 * np.array([math.cos(theta[0]), math.sin(theta[0])]),
+                               atol=1e-5)
+    if follow:                                                        # hold a world direction: a1 relative to yaw
+        def robot_yaw():
+            q = F.body_arrays(world)[0][world.robot_body.numpy(), 3:7]
+            return np.arctan2(2 * (q[:, 3] * q[:, 2] + q[:, 0] * q[:, 1]), 1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2))
+
+        for _ in range(20):
+            yaw = robot_yaw()
+            a1 = ((-0.6 - yaw + math.pi) % (2 * math.pi) - math.pi) / math.pi   # motion toward -0.6 rad
+            world.step(wp.array(np.array([[0.0, a, 0.0] for a in a1], np.float32), dtype=float, device=DEV))
+        assert np.all(np.abs(robot_yaw() + 0.6) < math.radians(10.0))

@@ -186,9 +186,13 @@ class RobotConfig(_Validated):
     # soft start [s]: over the first start_ramp_s of every episode the controller's velocity command is scaled by
     # a factor rising linearly from 0 to 1 (warpcrowd/task.py; any controller); 0 = off
     start_ramp_s: float = 0.0
+    # the camera heading follows the commanded motion direction (the yaw action is ignored; kernels/control.py):
+    # the robot looks where it drives. False = the paper's three independent actions
+    heading_follows_motion: bool = False
 
     def validate(self):
         _check("robot.radius_m", self.radius_m, 0.1, 1.0)
+        _check_bool("robot.heading_follows_motion", self.heading_follows_motion)
         _check("robot.height_m", self.height_m, 0.1, 2.0)
         _check("robot.mass_kg", self.mass_kg, 1.0, 500.0)
         _check("robot.max_speed_mps", self.max_speed_mps, 0.0, 5.0, lo_open=True)

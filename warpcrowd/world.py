@@ -362,7 +362,8 @@ class CrowdWorld:
     # ---------------------------------------------------------------- step
     def set_actions(self, actions: wp.array):
         wp.launch(kcontrol.actions_to_command, dim=self.num_worlds, device=self.device,
-                  inputs=[actions, self.state_0.body_q, self.robot_body, self.cfg.robot.max_speed_mps],
+                  inputs=[actions, self.state_0.body_q, self.robot_body, self.cfg.robot.max_speed_mps,
+                          int(self.cfg.robot.heading_follows_motion)],
                   outputs=[self.cmd_vel, self.cmd_yaw, self.actions_clean, self.bad_action_count])
 
     def _crowd_drive(self, s):
