@@ -4,7 +4,9 @@
         --json benchmarks/results/learning_cpu.json
 
 Both policies are rolled out for ``--eval_steps`` control steps in the same worlds (same seed); reported
-are the mean return of finished episodes and the goal rate (episodes that reached the goal / finished).
+are the mean return of finished episodes, the goal rate (episodes that reached the goal / finished) and the
+blind-motion rate (moving steps, faster than 0.2 m/s, in a direction no camera sees / moving steps). ``--set``
+changes any config field, e.g. ``--set reward.blind_motion=-0.2`` to see what a reward term teaches.
 """
 
 from __future__ import annotations
@@ -22,13 +24,20 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 def rollout(env, policy, steps):
     import torch
 
+    from warpcrowd.rewards import BLIND_SAFE_SPEED_MPS, blind_speed
+
     ret = torch.zeros(env.num_envs, device=env.device)
-    returns, reached, violations = [], 0, 0
+    returns, reached, violations, moving, blind = [], 0, 0, 0, 0
+    cam_yaw = torch.tensor([m.yaw_offset_rad for m in env.depth.rig.mounts], device=env.device)
     obs = env.get_observations()
     for _ in range(steps):
         with torch.inference_mode():            # as rsl-rl's rollout: env tensors are inference tensors
             a = policy(obs)
             obs, r, d, _ = env.step(a)
+            pose, vel = env.robot_pose()         # after the step (a reset world: its first pose, standing)
+            moving += int((torch.linalg.norm(vel[:, :2], dim=-1) > BLIND_SAFE_SPEED_MPS).sum())
+            blind += int((blind_speed(vel[:, :2], pose[:, 2], cam_yaw, 0.5 * env.depth.rig.hfov_rad)
+                          > BLIND_SAFE_SPEED_MPS).sum())
         ret += r
         done = d.bool()
         if done.any():
@@ -38,7 +47,7 @@ def rollout(env, policy, steps):
             ret[done] = 0.0
     n = max(len(returns), 1)
     return {"episodes": len(returns), "mean_return": sum(returns) / n, "goal_rate": reached / n,
-            "violation_rate": violations / n}
+            "violation_rate": violations / n, "blind_motion_rate": blind / max(moving, 1)}
 
 
 def main(argv=None):
@@ -51,6 +60,8 @@ def main(argv=None):
     p.add_argument("--eval_steps", type=int, default=400)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None)
+    from warpcrowd.cli import add_set_arg, apply_overrides
+    add_set_arg(p, "reward.blind_motion=-0.2")
     args = p.parse_args(argv)
 
     import torch
@@ -66,6 +77,7 @@ def main(argv=None):
     torch.manual_seed(args.seed)
     cfg = WarpCrowdConfig(num_envs=args.num_envs, device=args.device, seed=args.seed, scene=SceneConfig(num_layouts=8),
                           crowd=CrowdConfig(max_pedestrians=args.max_pedestrians, density_ppm2=args.density))
+    apply_overrides(cfg, args.set)
     env = WarpCrowdEnv(cfg)
     g = torch.Generator(device=env.device).manual_seed(args.seed)
     rand = rollout(env, lambda o: torch.rand((env.num_envs, 3), device=env.device, generator=g) * 2 - 1,
