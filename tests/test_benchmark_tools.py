@@ -84,3 +84,20 @@ def test_outcome_overlap_against_hand_counts():
     assert r["failing_controllers_var_if_independent"] == pytest.approx(0.25 + 0.25 + 0.1875)
     p = [x for x in ov.pairs(s, np.array([">1.0"] * 4), ["a", "b", "c"]) if x["a"] == "a" and x["b"] == "b"][0]
     assert (p["a_or_b"], p["a_and_b"]) == (0.75, 0.25)
+
+
+def test_learning_rollout_counts_blind_motion():
+    """benchmarks/learning.py's blind-motion rate: 0 driving straight at the camera's axis, most of the steps when
+    told to drive 90 deg right of it (the velocity takes about 1 s at 1.5 m/s^2 to swing out of the view)."""
+    import torch
+
+    from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
+    from warpcrowd.task import WarpCrowdEnv
+
+    learning = _load("learning")
+    env = WarpCrowdEnv(WarpCrowdConfig(num_envs=2, device="cpu", scene=SceneConfig(num_layouts=2),
+                                       crowd=CrowdConfig(max_pedestrians=1, density_ppm2=0.0)))
+    straight = learning.rollout(env, lambda o: torch.tensor([[1.0, 0.0, 0.0]] * 2), 10)
+    sideways = learning.rollout(env, lambda o: torch.tensor([[1.0, -0.5, 0.0]] * 2), 25)
+    assert straight["blind_motion_rate"] == 0.0
+    assert sideways["blind_motion_rate"] > 0.6, sideways
