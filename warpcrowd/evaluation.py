@@ -51,6 +51,7 @@ from tensordict import TensorDict
 from kernels.contact import REGION_NAMES, REGION_PAIN_THRESHOLD_N
 from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
 from warpcrowd.baselines import PathGeometry
+from warpcrowd.rewards import BLIND_SAFE_SPEED_MPS
 from warpcrowd.sensors import CameraRig, camera_pose, heading_in_view
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
 
@@ -68,7 +69,7 @@ PAPER_TABLE1 = {
 
 # metric constants (docs/metrics.md)
 STOP_SPEED_MPS = 0.05            # "stopped" for the freezing rate
-BLIND_MOTION_MIN_SPEED_MPS = 0.2  # "moving" for the blind-motion rate
+BLIND_MOTION_MIN_SPEED_MPS = BLIND_SAFE_SPEED_MPS  # "moving" for the blind-motion rate (0.2 m/s), as the reward
 FREE_PATH_LOOKAHEAD_M = 1.0      # free path: no person in the robot-wide corridor this far beyond the rim
 FREE_PATH_SAMPLE_M = 0.1         # corridor centre-line sampling step
 INTIMATE_ZONE_M = 0.45           # Hall's intimate distance, from the robot's surface

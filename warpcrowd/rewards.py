@@ -24,8 +24,8 @@ from warpcrowd.sensors import heading_in_view
 APPROACH_GAP_M = 0.3
 APPROACH_SAFE_SPEED_MPS = 0.3
 # The blind-motion term: speed beyond BLIND_SAFE_SPEED_MPS in a direction outside every camera's horizontal field
-# of view costs. The same 0.2 m/s counts a step as moving in the evaluation's blind_motion_rate
-# (evaluation.BLIND_MOTION_MIN_SPEED_MPS), so the cost aims at what that rate measures.
+# of view costs. The evaluation's blind_motion_rate counts a step as moving above the same speed
+# (evaluation.BLIND_MOTION_MIN_SPEED_MPS is this constant), so the cost aims at what that rate measures.
 BLIND_SAFE_SPEED_MPS = 0.2
 
 
