@@ -27,17 +27,18 @@ def rollout(env, policy, steps):
     from warpcrowd.rewards import BLIND_SAFE_SPEED_MPS, blind_speed
 
     ret = torch.zeros(env.num_envs, device=env.device)
-    returns, reached, violations, moving, blind = [], 0, 0, 0, 0
-    cam_yaw = torch.tensor([m.yaw_offset_rad for m in env.depth.rig.mounts], device=env.device)
+    returns, reached, violations = [], 0, 0
+    moving = blind = torch.zeros((), dtype=torch.long, device=env.device)   # counted on the device, read once
+    cam_yaw = torch.tensor(env.depth.rig.yaw_offsets_rad, device=env.device)
     obs = env.get_observations()
     for _ in range(steps):
         with torch.inference_mode():            # as rsl-rl's rollout: env tensors are inference tensors
             a = policy(obs)
             obs, r, d, _ = env.step(a)
             pose, vel = env.robot_pose()         # after the step (a reset world: its first pose, standing)
-            moving += int((torch.linalg.norm(vel[:, :2], dim=-1) > BLIND_SAFE_SPEED_MPS).sum())
-            blind += int((blind_speed(vel[:, :2], pose[:, 2], cam_yaw, 0.5 * env.depth.rig.hfov_rad)
-                          > BLIND_SAFE_SPEED_MPS).sum())
+            moving = moving + (torch.linalg.norm(vel[:, :2], dim=-1) > BLIND_SAFE_SPEED_MPS).sum()
+            blind = blind + (blind_speed(vel[:, :2], pose[:, 2], cam_yaw, 0.5 * env.depth.rig.hfov_rad)
+                             > BLIND_SAFE_SPEED_MPS).sum()
         ret += r
         done = d.bool()
         if done.any():
@@ -47,7 +48,7 @@ def rollout(env, policy, steps):
             ret[done] = 0.0
     n = max(len(returns), 1)
     return {"episodes": len(returns), "mean_return": sum(returns) / n, "goal_rate": reached / n,
-            "violation_rate": violations / n, "blind_motion_rate": blind / max(moving, 1)}
+            "violation_rate": violations / n, "blind_motion_rate": int(blind) / max(int(moving), 1)}
 
 
 def main(argv=None):
@@ -91,9 +92,9 @@ def main(argv=None):
     policy = runner.get_inference_policy(env.device)
     trained = rollout(env, policy, args.eval_steps)
     print("trained:", trained, f"({train_s:.0f} s of training)", flush=True)
-    import platform
+    from warpcrowd.device import machine_info
     out = {"date": datetime.date.today().isoformat(), "command": "python " + " ".join(sys.argv),
-           "device": env.device, "machine": platform.processor() or platform.machine(),
+           "device": env.device, "card": machine_info(env.device)[0],
            "iterations": args.iterations, "control_steps": args.iterations * args.num_envs * cfg.train.num_steps_per_env,
            "train_wall_s": round(train_s, 1), "random": rand, "trained": trained}
     if args.json:

@@ -30,13 +30,19 @@ def test_closing_speed_hand_computed():
     assert closing((0.0, 0.0), [(0.6, 0.0)]) == 0.0                                   # standing still
 
 
-def test_approach_term_is_the_excess_over_the_safe_speed():
-    ctx = rewards.StepContext(*(torch.zeros(3) for _ in range(5)), torch.zeros(3, 3), torch.zeros(3, 3),
-                              closing_speed_mps=torch.tensor([0.0, 0.3, 1.0]))
+def only_term(name, scale, **ctx_fields):
+    """rewards.compute over three worlds with every other term switched off; ``ctx_fields`` (N=3 tensors) fill the
+    term's optional StepContext input."""
+    ctx = rewards.StepContext(*(torch.zeros(3) for _ in range(5)), torch.zeros(3, 3), torch.zeros(3, 3), **ctx_fields)
     cfg = RewardConfig(**{f: 0.0 for f in ("progress", "path_deviation", "disturbance", "violation", "goal",
-                                           "time", "action_rate")}, approach=-2.0)
+                                           "time", "action_rate")}, **{name: scale})
     total, terms = rewards.compute(cfg, ctx)
-    assert list(terms) == ["approach"]
+    assert list(terms) == [name]
+    return total
+
+
+def test_approach_term_is_the_excess_over_the_safe_speed():
+    total = only_term("approach", -2.0, closing_speed_mps=torch.tensor([0.0, 0.3, 1.0]))
     torch.testing.assert_close(total, torch.tensor([0.0, 0.0, -2.0 * (1.0 - rewards.APPROACH_SAFE_SPEED_MPS)]))
 
 
@@ -76,19 +82,14 @@ def test_blind_speed_agrees_with_the_evaluations_blind_motion():
     vel = torch.rand((500, 2), generator=g) * 2.0 - 1.0
     yaw = torch.rand(500, generator=g) * 10.0 - 5.0
     rig = CameraRig(CameraConfig())
-    speed = rewards.blind_speed(vel, yaw, torch.tensor([m.yaw_offset_rad for m in rig.mounts]), 0.5 * rig.hfov_rad)
+    speed = rewards.blind_speed(vel, yaw, torch.tensor(rig.yaw_offsets_rad), 0.5 * rig.hfov_rad)
     moving_blind = blind_motion(vel.numpy(), yaw.numpy(), rig, min_speed_mps=rewards.BLIND_SAFE_SPEED_MPS)
     assert moving_blind.sum() > 50 and (~moving_blind).sum() > 50         # both kinds of step occur
     assert ((speed > rewards.BLIND_SAFE_SPEED_MPS).numpy() == moving_blind).all()
 
 
 def test_blind_motion_term_is_the_excess_over_the_safe_speed():
-    ctx = rewards.StepContext(*(torch.zeros(3) for _ in range(5)), torch.zeros(3, 3), torch.zeros(3, 3),
-                              blind_speed_mps=torch.tensor([0.0, 0.2, 1.0]))
-    cfg = RewardConfig(**{f: 0.0 for f in ("progress", "path_deviation", "disturbance", "violation", "goal",
-                                           "time", "action_rate")}, blind_motion=-0.5)
-    total, terms = rewards.compute(cfg, ctx)
-    assert list(terms) == ["blind_motion"]
+    total = only_term("blind_motion", -0.5, blind_speed_mps=torch.tensor([0.0, 0.2, 1.0]))
     torch.testing.assert_close(total, torch.tensor([0.0, 0.0, -0.5 * (1.0 - rewards.BLIND_SAFE_SPEED_MPS)]))
     with pytest.raises(ConfigError, match="reward.blind_motion"):
         RewardConfig(blind_motion=0.5).validate()

@@ -279,7 +279,7 @@ def blind_motion(vel_xy_world: np.ndarray, yaw_rad: np.ndarray, rig: CameraRig,
     camera's horizontal field of view (it drives where it does not look)."""
     v = np.asarray(vel_xy_world, np.float64).reshape(-1, 2)
     heading = np.arctan2(v[:, 1], v[:, 0]) - np.asarray(yaw_rad, np.float64).reshape(-1)
-    yaws = np.array([m.yaw_offset_rad for m in rig.mounts])
+    yaws = np.array(rig.yaw_offsets_rad)
     return (np.linalg.norm(v, axis=1) > min_speed_mps) & ~heading_in_view(heading, yaws, 0.5 * rig.hfov_rad)
 
 

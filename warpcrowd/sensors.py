@@ -143,6 +143,11 @@ class CameraRig:
         return tuple(m.name for m in self.mounts)
 
     @property
+    def yaw_offsets_rad(self) -> tuple[float, ...]:
+        """Each camera's yaw in the robot frame [rad] (0 = forward), as ``heading_in_view`` takes them."""
+        return tuple(m.yaw_offset_rad for m in self.mounts)
+
+    @property
     def intrinsics(self) -> np.ndarray:
         """3x3 pinhole matrix K [px] in the image convention (u right, v down, row 0 at the top)."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])

@@ -67,7 +67,7 @@ class SeparationShield:
             origins.append([m.forward_m, m.left_m, m.height_m])
         self._dirs = torch.as_tensor(np.stack(dirs), dtype=torch.float32, device=device)         # (C, h, w, 3)
         self._origins = torch.as_tensor(np.array(origins), dtype=torch.float32, device=device)   # (C, 3)
-        self._cam_yaw = torch.as_tensor([m.yaw_offset_rad for m in rig.mounts], dtype=torch.float32, device=device)
+        self._cam_yaw = torch.as_tensor(rig.yaw_offsets_rad, dtype=torch.float32, device=device)
         self._half_hfov = 0.5 * rig.hfov_rad
         K = self.history
         # age of frame k (0 oldest ... K-1 newest) plus one control step of reaction [s]

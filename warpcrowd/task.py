@@ -134,7 +134,7 @@ class WarpCrowdEnv(VecEnv):
             raise ValueError("shield.enabled needs the depth camera (render_depth=True): it reads the depth history")
         self.shield = SeparationShield(cfg, N, dev) if cfg.shield.enabled else None   # off by default
         self._shield_sum = torch.zeros((), device=dev)
-        self._cam_yaw = torch.tensor([m.yaw_offset_rad for m in self.depth.rig.mounts], dtype=torch.float32, device=dev)
+        self._cam_yaw = torch.tensor(self.depth.rig.yaw_offsets_rad, dtype=torch.float32, device=dev)
         all_mask = torch.ones(N, dtype=torch.int32, device=dev)
         self._reset_worlds(all_mask)
         self._render_and_label(all_mask)
