@@ -63,6 +63,7 @@ def robot_pd_drive(
     inertia_z: float,
     velocity_kp: float,
     max_accel: float,
+    accel_scale: wp.array(dtype=float),              # per world x max_accel (randomization.traction_scale)
     heading_kp: float,
     heading_kd: float,
     max_yaw_rate: float,
@@ -94,8 +95,9 @@ def robot_pd_drive(
             v_ref = v_ref * (max_speed / s_ref)
     acc = (v_ref - wp.vec2(v[0], v[1])) * velocity_kp
     na = wp.length(acc)
-    if na > max_accel:
-        acc = acc * (max_accel / na)
+    a_max = max_accel * accel_scale[w]
+    if na > a_max:
+        acc = acc * (a_max / na)
     yaw = yaw_of(wp.transform_get_rotation(body_q[rb]))
     err = wrap_angle(cmd_yaw[w] - yaw)
     omega_d = wp.clamp(heading_kp / wp.max(heading_kd, 1.0e-3) * err, -max_yaw_rate, max_yaw_rate)

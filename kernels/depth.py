@@ -356,6 +356,7 @@ def noise_and_push_history_kernel(
     frame_counter: wp.array(dtype=wp.int32),
     noise_std_m_per_m2: float,
     dropout_prob: float,
+    noise_scale: wp.array(dtype=float),              # per world x noise std and dropout (randomization)
     min_range: float,
     max_range: float,
     reset: wp.array(dtype=wp.int32),
@@ -365,7 +366,7 @@ def noise_and_push_history_kernel(
     """Sensor model + history push, one thread per (world, camera, row, column).
 
     Noise (structured-light/stereo model): each valid pixel drops out (0) with ``dropout_prob``; the others get
-    ``z' = z + N(0, (c z^2)^2)``, clamped to [min_range, max_range] so that noise never turns a valid pixel
+    ``z' = z + N(0, (c z^2)^2)``; world w's c and dropout probability are scaled by ``noise_scale[w]``, clamped to [min_range, max_range] so that noise never turns a valid pixel
     invalid. Draws are counter based: ``wp.rand_init(hash(seed, world, frame_counter[world]),
     pixel)``, so a world's frames are reproducible and independent of how many worlds run.
 
@@ -384,10 +385,12 @@ def noise_and_push_history_kernel(
     if z > 0.0:
         # one stream per (world, frame), offset by the pixel: skipping draws of invalid pixels changes nothing else
         rng = wp.rand_init(noise_stream_seed(seed, w, frame_counter[w]), (c * height + py) * width + px)
-        if wp.randf(rng) < dropout_prob:
+        k = noise_scale[w]
+        std = noise_std_m_per_m2 * k
+        if wp.randf(rng) < dropout_prob * k:
             z = 0.0
-        elif noise_std_m_per_m2 > 0.0:
-            z = wp.clamp(z + wp.randn(rng) * noise_std_m_per_m2 * z * z, min_range, max_range)
+        elif std > 0.0:
+            z = wp.clamp(z + wp.randn(rng) * std * z * z, min_range, max_range)
     out_noisy_z[v, py, px] = z
     zn = z / max_range
 

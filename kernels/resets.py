@@ -242,6 +242,10 @@ def randomize_worlds(
     mass_scale_lo: float,
     mass_scale_hi: float,
     latency_prob: float,
+    traction_scale_lo: float,
+    traction_scale_hi: float,
+    noise_scale_lo: float,
+    noise_scale_hi: float,
     # outputs
     body_mass: wp.array(dtype=float),
     body_inv_mass: wp.array(dtype=float),
@@ -249,8 +253,13 @@ def randomize_worlds(
     body_inv_inertia: wp.array(dtype=wp.mat33),
     robot_mass_scale: wp.array(dtype=float),
     action_latency_steps: wp.array(dtype=wp.int32),
+    robot_traction_scale: wp.array(dtype=float),     # x the drive's acceleration limit
+    depth_noise_scale: wp.array(dtype=float),        # x the camera's noise std and dropout probability
 ):
-    """Domain randomisation of the worlds being reset, from their own RNG stream (separate from the crowd's)."""
+    """Domain randomisation of the worlds being reset, from their own RNG stream (separate from the crowd's).
+
+    The draws come in a fixed order (mass, latency, traction, noise); a factor added later draws after the
+    others, so the earlier factors of a world keep their values."""
     w = wp.tid()
     if reset_mask[w] == 0:
         return
@@ -268,6 +277,8 @@ def randomize_worlds(
     if wp.randf(rng) < latency_prob:
         lat = 1
     action_latency_steps[w] = lat
+    robot_traction_scale[w] = traction_scale_lo + (traction_scale_hi - traction_scale_lo) * wp.randf(rng)
+    depth_noise_scale[w] = noise_scale_lo + (noise_scale_hi - noise_scale_lo) * wp.randf(rng)
 
 
 @wp.kernel

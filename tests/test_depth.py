@@ -415,6 +415,30 @@ def test_dropout_fraction(wall_scene):
     assert abs(dropped / n - p) < 3 * sigma, (dropped / n, p, sigma)
 
 
+def test_noise_scale_per_world(wall_scene):
+    """World 0 at noise_scale 0 sees the clean frame; world 1 at 2 gets twice the axial noise std and twice the
+    dropout (the randomization.depth_noise_scale draw)."""
+    model, state, rb, _, _ = wall_scene
+    p, c = 0.05, 0.01
+    cfg = CameraConfig(noise_std_m_per_m2=c, dropout_prob=p)
+    s = DepthSensor(model, cfg, rb, seed=3, noise_scale=wp.array([0.0, 2.0], dtype=float, device=DEV))
+    ratios, dropped, n = [], 0, 0
+    for _ in range(5):
+        s.update(state)
+        clean, noisy = s.depth_m.numpy(), s.noisy_depth_m.numpy()
+        np.testing.assert_array_equal(noisy[0], clean[0])
+        valid = clean[1] > 0
+        n += int(valid.sum())
+        dropped += int(np.sum(noisy[1][valid] == 0))
+        kept = valid & (noisy[1] > 0)
+        ratios.append((noisy[1][kept] - clean[1][kept]) / (c * clean[1][kept] ** 2))
+    assert abs(np.std(np.concatenate(ratios)) - 2.0) < 0.1
+    sigma = math.sqrt(2 * p * (1 - 2 * p) / n)
+    assert abs(dropped / n - 2 * p) < 3 * sigma, (dropped / n, 2 * p, sigma)
+    with pytest.raises(ValueError, match="noise_scale has 3 entries"):
+        DepthSensor(model, cfg, rb, noise_scale=wp.ones(3, dtype=float, device=DEV))
+
+
 def test_history_order_and_per_world_reset():
     cfg = quiet_cfg(history=3)
     model, state, rb, _, _ = build([{"robot": (0.0, 0.0, 0.0), "boxes": [WALL]},

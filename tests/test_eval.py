@@ -158,6 +158,26 @@ def test_training_differences_names_the_dynamics_a_checkpoint_did_not_see():
                                                             "robot.mass_kg 40.0 -> 50.0"]
 
 
+def test_protocol_evaluates_without_the_training_randomisation():
+    """A checkpoint trained with domain randomisation keeps its robot but is evaluated on the nominal one, and
+    the evaluation says so; --set randomization.* turns a factor back on (a list from JSON becomes the range)."""
+    from warpcrowd.cli import apply_overrides
+    from warpcrowd.config import RandomizationConfig
+
+    evaluate = _load_script("eval")
+    trained = WarpCrowdConfig()
+    trained.robot.mass_kg = 50.0
+    trained.randomization = RandomizationConfig(robot_mass_scale=(0.8, 1.25), action_latency_prob=0.2)
+    base = evaluate.protocol_base(trained)
+    assert base.robot.mass_kg == 50.0 and not base.randomization.enabled
+    assert trained.randomization.enabled                                 # the checkpoint's config untouched
+    assert evaluate.protocol_base(None) is None
+    assert evaluate.training_differences(trained, base) == [
+        "randomization.robot_mass_scale (0.8, 1.25) -> (1.0, 1.0)", "randomization.action_latency_prob 0.2 -> 0.0"]
+    apply_overrides(base, ["randomization.traction_scale=[0.5, 1]"])
+    assert base.randomization.traction_scale == (0.5, 1.0)
+
+
 def test_all_baselines_run(small_env):
     env = small_env
     specs = ev.trial_grid(4, 0, len(env.layouts), env.episodes.episodes_per_layout)

@@ -210,8 +210,8 @@ def test_robot_command_and_pd_drive_gradient():
             wp.launch(kcontrol.actions_to_command, dim=N, device=DEV, inputs=[act, q_w, robot, 1.2, 0],
                       outputs=[cmd, yaw, clean, bad])
             wp.launch(kcontrol.robot_pd_drive, dim=N, device=DEV, inputs=[
-                q_w, qd_w, robot, cmd, yaw, 40.0, 1.8, rc["kp"], rc["amax"], rc["hkp"], rc["hkd"], rc["wmax"],
-                rc["alpha_max"], sensed, admittance, top_speed], outputs=[f])
+                q_w, qd_w, robot, cmd, yaw, 40.0, 1.8, rc["kp"], rc["amax"], wp.ones(N, dtype=float, device=DEV),
+                rc["hkp"], rc["hkd"], rc["wmax"], rc["alpha_max"], sensed, admittance, top_speed], outputs=[f])
         loss = project(f, r)
         if not grad:
             return loss, None

@@ -1,4 +1,5 @@
-"""Domain randomisation (config.randomization): robot mass and action latency, drawn per world at reset."""
+"""Domain randomisation (config.randomization): robot mass, traction, depth noise and action latency, drawn per
+world at reset."""
 
 import numpy as np
 import pytest
@@ -26,9 +27,18 @@ def test_config_errors_name_the_field():
         RandomizationConfig(robot_mass_scale=(1.5, 1.0))
     with pytest.raises(ConfigError, match="randomization.action_latency_prob"):
         RandomizationConfig(action_latency_prob=1.5)
-    cfg = WarpCrowdConfig.from_dict({"randomization": {"robot_mass_scale": [0.8, 1.2]}})   # JSON lists
-    assert cfg.randomization.robot_mass_scale == (0.8, 1.2) and cfg.randomization.enabled
+    with pytest.raises(ConfigError, match=r"randomization.traction_scale\[0\]=0.05 is out of range; allowed \[0.1, 4.0\]"):
+        RandomizationConfig(traction_scale=(0.05, 1.0))
+    with pytest.raises(ConfigError, match=r"randomization.depth_noise_scale\[1\]"):
+        RandomizationConfig(depth_noise_scale=(2.0, 1.0))
+    with pytest.raises(ConfigError, match=r"randomization.depth_noise_scale=.* must be \(low, high\)"):
+        RandomizationConfig(depth_noise_scale=1.0)
+    cfg = WarpCrowdConfig.from_dict({"randomization": {"robot_mass_scale": [0.8, 1.2],     # JSON lists
+                                                       "traction_scale": [0.5, 1.0]}})
+    assert cfg.randomization.robot_mass_scale == (0.8, 1.2) and cfg.randomization.traction_scale == (0.5, 1.0)
+    assert cfg.randomization.enabled
     assert not RandomizationConfig().enabled
+    assert RandomizationConfig(depth_noise_scale=(0.0, 2.0)).enabled
 
 
 def forward_speed_after(env, steps=3):
@@ -55,6 +65,32 @@ def test_heavier_robot_accelerates_as_its_drive_saturates():
     v2 = forward_speed_after(heavy, 3)
     assert np.all(v0 > 0.3) and np.all(v0 < 1.0)
     np.testing.assert_allclose(v2 / v0, 0.5, atol=0.08)
+
+
+def test_slippery_floor_halves_the_acceleration():
+    """traction_scale 0.5 halves the drive's acceleration limit: from rest, under saturation, half the speed."""
+    nominal = make_env()
+    slippery = make_env(traction_scale=(0.5, 0.5))
+    np.testing.assert_array_equal(slippery.world.robot_traction_scale.numpy(), 0.5)
+    v0 = forward_speed_after(nominal, 3)             # 0.3 s at 1.5 m/s^2: ~0.45 m/s, below the 1.2 m/s cap
+    v_half = forward_speed_after(slippery, 3)
+    np.testing.assert_allclose(v_half / v0, 0.5, atol=0.08)
+
+
+def test_new_factors_draw_after_the_old_ones():
+    """Adding traction and noise draws leaves a run's mass and latency draws as they were (a fixed draw order)."""
+    old = make_env(robot_mass_scale=(0.8, 1.25), action_latency_prob=0.5)
+    new = make_env(robot_mass_scale=(0.8, 1.25), action_latency_prob=0.5, traction_scale=(0.5, 1.0),
+                   depth_noise_scale=(0.0, 3.0))
+    np.testing.assert_array_equal(new.world.robot_mass_scale.numpy(), old.world.robot_mass_scale.numpy())
+    np.testing.assert_array_equal(new.world.action_latency_steps.numpy(), old.world.action_latency_steps.numpy())
+    t, k = new.world.robot_traction_scale.numpy().copy(), new.world.depth_noise_scale.numpy().copy()
+    assert np.all((t >= 0.5) & (t <= 1.0)) and len(set(np.round(t, 6))) == 4
+    assert np.all((k >= 0.0) & (k <= 3.0)) and len(set(np.round(k, 6))) == 4
+    assert new.depth.noise_scale is new.world.depth_noise_scale    # the sensor reads the world's draw
+    new._reset_worlds(torch.tensor([0, 0, 1, 0], dtype=torch.int32))
+    t2, k2 = new.world.robot_traction_scale.numpy(), new.world.depth_noise_scale.numpy()
+    assert t2[2] != t[2] and k2[2] != k[2] and np.array_equal(np.delete(t2, 2), np.delete(t, 2))
 
 
 def test_mass_scale_is_drawn_per_world_in_range_and_redrawn_at_reset():
@@ -94,3 +130,7 @@ def test_run_cli_sets_and_checks_randomization():
         run.main(["--device", "cpu", "--num_envs", "2", "--action_latency_prob", "2.0"])
     with pytest.raises(ConfigError, match=r"randomization.robot_mass_scale\[0\]"):
         run.main(["--device", "cpu", "--num_envs", "2", "--robot_mass_scale", "0.1:1.0"])
+    with pytest.raises(ConfigError, match=r"randomization.traction_scale\[1\]"):
+        run.main(["--device", "cpu", "--num_envs", "2", "--traction_scale", "1.0:0.5"])
+    with pytest.raises(ConfigError, match=r"randomization.depth_noise_scale\[1\]"):
+        run.main(["--device", "cpu", "--num_envs", "2", "--depth_noise_scale", "0:11"])

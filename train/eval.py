@@ -34,7 +34,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from warpcrowd.cli import (StrictParser, add_common_args, add_set_arg, apply_overrides, config_from_args,  # noqa: E402
                            run_main)
 from warpcrowd.baselines import BASELINES, baseline_params  # noqa: E402
-from warpcrowd.config import ConfigError, WarpCrowdConfig  # noqa: E402
+from warpcrowd.config import ConfigError, RandomizationConfig, WarpCrowdConfig  # noqa: E402
 
 EVAL_LAYOUT_SEED = 1          # held-out hallways (training generates its set with layout seed 0)
 CPU_DEFAULT_NUM_ENVS = 16
@@ -107,10 +107,21 @@ def _checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
     return cfg
 
 
+def protocol_base(trained: WarpCrowdConfig | None) -> WarpCrowdConfig | None:
+    """The evaluation's starting config from a checkpoint's: the same robot and physics, but no domain
+    randomisation (a training aid; the protocol's robot is the nominal one). ``--set randomization.*`` turns
+    it on again, e.g. to measure robustness to a slippery floor."""
+    if trained is None:
+        return None
+    cfg = copy.deepcopy(trained)
+    cfg.randomization = RandomizationConfig()
+    return cfg
+
+
 # The config sections that make up the dynamics a policy acts in. The protocol evaluates every policy in the
-# evaluation's own physics (the flags' defaults unless given), so a checkpoint trained otherwise is evaluated
-# in physics it has not seen: said, not silent.
-DYNAMICS_SECTIONS = ("physics", "robot", "pedestrian", "contact")
+# evaluation's own physics (the flags' defaults unless given) and without domain randomisation, so a checkpoint
+# trained otherwise is evaluated in physics it has not seen: said, not silent.
+DYNAMICS_SECTIONS = ("physics", "robot", "pedestrian", "contact", "randomization")
 
 
 def training_differences(trained: WarpCrowdConfig | None, evaluated: WarpCrowdConfig) -> list[str]:
@@ -147,8 +158,8 @@ def main(argv=None):
     if args.checkpoint is not None and not os.path.isfile(args.checkpoint):
         raise ConfigError(f"--checkpoint {args.checkpoint!r}: no such file")
     bparams = parse_baseline_params(args.baseline, args.baseline_param)
-    base = _checkpoint_cfg(args.checkpoint) if args.checkpoint else None
-    trained = copy.deepcopy(base)
+    trained = _checkpoint_cfg(args.checkpoint) if args.checkpoint else None
+    base = protocol_base(trained)
     if args.num_envs is None:
         from warpcrowd.device import resolve_device
 

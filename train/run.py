@@ -22,7 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from warpcrowd.cli import (StrictParser, add_common_args, add_config_arg, add_set_arg, apply_overrides,  # noqa: E402
                            config_from_args, density_arg, run_main)
-from warpcrowd.config import ConfigError  # noqa: E402
+from warpcrowd.config import ConfigError, RandomizationConfig  # noqa: E402
 
 
 def parse(argv=None):
@@ -43,6 +43,10 @@ def parse(argv=None):
     p.add_argument("--mixed_precision", action="store_true", help="bf16 autocast in the learner")
     p.add_argument("--robot_mass_scale", type=density_arg, default=None, metavar="LOW:HIGH",
                    help="domain randomisation: robot mass x U(LOW, HIGH) per episode (default 1:1, off)")
+    p.add_argument("--traction_scale", type=density_arg, default=None, metavar="LOW:HIGH",
+                   help="domain randomisation: the drive's acceleration limit x U(LOW, HIGH) (default 1:1, off)")
+    p.add_argument("--depth_noise_scale", type=density_arg, default=None, metavar="LOW:HIGH",
+                   help="domain randomisation: depth noise and dropout x U(LOW, HIGH) (default 1:1, off)")
     p.add_argument("--action_latency_prob", type=float, default=None,
                    help="domain randomisation: share of episodes whose actions act 0.1 s late (default 0)")
     p.add_argument("--no_export", action="store_true", help="skip the TorchScript/ONNX export at the end")
@@ -71,8 +75,9 @@ def main(argv=None):
         cfg.train.save_interval = args.save_interval
     if args.mixed_precision:                          # a flag only switches on (a --config file may too)
         cfg.train.mixed_precision = True
-    if args.robot_mass_scale is not None:
-        cfg.randomization.robot_mass_scale = tuple(args.robot_mass_scale)
+    for name in RandomizationConfig.SCALE_LIMITS:
+        if getattr(args, name) is not None:
+            setattr(cfg.randomization, name, tuple(getattr(args, name)))
     if args.action_latency_prob is not None:
         cfg.randomization.action_latency_prob = args.action_latency_prob
     apply_overrides(cfg, args.set)                    # validates

@@ -49,15 +49,16 @@ class StrictParser(argparse.ArgumentParser):
 
 
 def density_arg(text: str) -> tuple[float, float]:
-    """'1.0' -> (1.0, 1.0); '0.5:1.6' -> (0.5, 1.6) persons/m^2."""
+    """'1.0' -> (1.0, 1.0); '0.5:1.6' -> (0.5, 1.6): a value or a range, e.g. persons/m^2 or a scale factor.
+    argparse names the flag in its error ("argument --density: ...")."""
     try:
         parts = [float(x) for x in text.split(":")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--density {text!r}: expected a number or LOW:HIGH in persons/m^2")
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number or LOW:HIGH")
     if len(parts) == 1:
         parts = parts * 2
     if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"--density {text!r}: expected a number or LOW:HIGH")
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number or LOW:HIGH")
     return parts[0], parts[1]
 
 
@@ -113,6 +114,8 @@ def apply_overrides(cfg: WarpCrowdConfig, items: list[str]) -> None:
         old = getattr(obj, leaf)
         if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
+        if isinstance(old, tuple) and isinstance(value, list):     # JSON has no tuples: (low, high) ranges
+            value = tuple(float(x) if isinstance(x, int) and not isinstance(x, bool) else x for x in value)
         setattr(obj, leaf, value)
     cfg.validate()
 

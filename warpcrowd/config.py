@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 
 class ConfigError(ValueError):
@@ -384,23 +384,37 @@ class ShieldConfig(_Validated):
 
 @dataclass
 class RandomizationConfig(_Validated):
-    """Domain randomisation, drawn per world at every reset (all off by default; the paper has none)."""
+    """Domain randomisation, drawn per world at every reset (all off by default; the paper has none).
+
+    The ``*_scale`` fields are (low, high) ranges of a factor drawn from U(low, high) per world."""
 
     robot_mass_scale: tuple[float, float] = (1.0, 1.0)   # robot body mass and inertia x U(lo, hi); the drive
                                                          # keeps assuming the nominal mass (a model mismatch)
+    traction_scale: tuple[float, float] = (1.0, 1.0)     # the drive's acceleration limit (robot.max_accel_mps2)
+                                                         # x U(lo, hi): motor authority, and on a slippery floor
+                                                         # the wheels' grip (an omni base cannot push harder
+                                                         # than mu m g)
+    depth_noise_scale: tuple[float, float] = (1.0, 1.0)  # camera.noise_std_m_per_m2 and camera.dropout_prob
+                                                         # x U(lo, hi) (the dropout capped at 1)
     action_latency_prob: float = 0.0                     # share of episodes whose actions act one control
                                                          # step (0.1 s) late
 
+    # allowed range of each scale factor's bounds
+    SCALE_LIMITS: ClassVar[dict[str, tuple[float, float]]] = {
+        "robot_mass_scale": (0.25, 4.0), "traction_scale": (0.1, 4.0), "depth_noise_scale": (0.0, 10.0)}
+
     @property
     def enabled(self) -> bool:
-        return tuple(self.robot_mass_scale) != (1.0, 1.0) or self.action_latency_prob > 0.0
+        return (any(tuple(getattr(self, name)) != (1.0, 1.0) for name in self.SCALE_LIMITS)
+                or self.action_latency_prob > 0.0)
 
     def validate(self):
-        r = self.robot_mass_scale
-        if not (isinstance(r, (tuple, list)) and len(r) == 2):
-            raise ConfigError(f"randomization.robot_mass_scale={r!r} must be (low, high)")
-        _check("randomization.robot_mass_scale[0]", r[0], 0.25, 4.0)
-        _check("randomization.robot_mass_scale[1]", r[1], r[0], 4.0)
+        for name, (lo, hi) in self.SCALE_LIMITS.items():
+            r = getattr(self, name)
+            if not (isinstance(r, (tuple, list)) and len(r) == 2):
+                raise ConfigError(f"randomization.{name}={r!r} must be (low, high)")
+            _check(f"randomization.{name}[0]", r[0], lo, hi)
+            _check(f"randomization.{name}[1]", r[1], r[0], hi)
         _check("randomization.action_latency_prob", self.action_latency_prob, 0.0, 1.0)
 
 
@@ -508,8 +522,8 @@ class WarpCrowdConfig(_Validated):
                     raise ConfigError(f"unknown keys {sorted(unknown)} in {k!r}; allowed {sorted(names)}")
                 if k == "crowd" and v.get("density_range_ppm2") is not None:
                     v = dict(v, density_range_ppm2=tuple(v["density_range_ppm2"]))
-                if k == "randomization" and isinstance(v.get("robot_mass_scale"), list):   # JSON has no tuples
-                    v = dict(v, robot_mass_scale=tuple(v["robot_mass_scale"]))
+                if k == "randomization":                       # JSON has no tuples
+                    v = {n: tuple(x) if isinstance(x, list) else x for n, x in v.items()}
                 kwargs[k] = sub(**v)
             else:
                 kwargs[k] = v

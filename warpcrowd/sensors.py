@@ -234,6 +234,8 @@ class DepthSensor:
         bvh_update: what ``render`` does to the model's shape BVH first: ``"rebuild"`` (refit bounds, then
             rebuild the hierarchy in place; default), ``"refit"`` (bounds only, topology of ``finalize``) or
             ``"none"`` (the caller keeps the BVH current).
+        noise_scale: ``(N,)`` float per-world factor on the noise std and the dropout probability, read at
+            every ``update`` (the world's ``depth_noise_scale``, drawn by domain randomisation); None: all 1.
 
     Buffers (allocated once): ``depth_m`` (N*C, H, W) gated z-depth [m]; ``noisy_depth_m`` (N*C, H, W) after
     noise; ``history_wp`` (N, K*C, H, W) normalised frames, channel ``k*C + c``, ``k = 0`` oldest,
@@ -241,7 +243,8 @@ class DepthSensor:
     """
 
     def __init__(self, model, cfg: CameraConfig, robot_body: wp.array, seed: int = 0, device=None, *,
-                 backend: str = "sensor_camera", bvh_update: str = "rebuild"):
+                 backend: str = "sensor_camera", bvh_update: str = "rebuild",
+                 noise_scale: wp.array | None = None):
         self.model = model
         self.cfg = cfg
         self.device = wp.get_device(device if device is not None else model.device)
@@ -258,6 +261,11 @@ class DepthSensor:
         self.robot_body = robot_body
         H, W, C, K, N = cfg.height_px, cfg.width_px, self.num_cams, cfg.history, self.num_worlds
         dev = self.device
+        if noise_scale is None:
+            noise_scale = wp.ones(N, dtype=float, device=dev)
+        elif noise_scale.shape[0] != N:
+            raise ValueError(f"noise_scale has {noise_scale.shape[0]} entries, model has {N} worlds")
+        self.noise_scale = noise_scale
 
         self.mount_pos, self.mount_rot = self.rig.mount_arrays(dev)
         self.camera_rays = self.rig.camera_rays(dev)
@@ -350,7 +358,7 @@ class DepthSensor:
         wp.launch(kd.noise_and_push_history_kernel,
                   dim=(self.num_worlds, self.num_cams, cfg.height_px, cfg.width_px),
                   inputs=[self.depth_m, self.seed, self.frame_counter, float(cfg.noise_std_m_per_m2),
-                          float(cfg.dropout_prob), float(cfg.min_range_m), float(cfg.max_range_m),
+                          float(cfg.dropout_prob), self.noise_scale, float(cfg.min_range_m), float(cfg.max_range_m),
                           self._pending_reset],
                   outputs=[self.noisy_depth_m, self.history_wp], device=self.device)
         wp.launch(kd.end_frame_kernel, dim=self.num_worlds, inputs=[self.frame_counter, self._pending_reset],

@@ -102,7 +102,7 @@ class WarpCrowdEnv(VecEnv):
         self.planning_time_s = time.perf_counter() - t0
         self.world = CrowdWorld(cfg, self.layouts, self.episodes, self.device)
         self.depth = DepthSensor(self.world.model, cfg.camera, self.world.robot_body, seed=cfg.seed,
-                                 device=self.device)
+                                 device=self.device, noise_scale=self.world.depth_noise_scale)
         self.labels = AuxLabels(N, cfg.camera, cfg.task, PED_FOOTPRINT_RADIUS_M, self.device,
                                 robot_radius_m=cfg.robot.radius_m)
         dev = self.device

@@ -188,6 +188,8 @@ class CrowdWorld:
         self.robot_inertia0 = wp.array(model.body_inertia.numpy()[bws], dtype=wp.mat33, device=dev)
         self.robot_mass_scale = wp.ones(self.num_worlds, dtype=float, device=dev)
         self.action_latency_steps = wp.zeros(self.num_worlds, dtype=wp.int32, device=dev)
+        self.robot_traction_scale = wp.ones(self.num_worlds, dtype=float, device=dev)
+        self.depth_noise_scale = wp.ones(self.num_worlds, dtype=float, device=dev)   # read by the DepthSensor
         self.robot_inertia_z = 0.5 * self.robot_mass * rc.radius_m**2
         self.ped_mass = pc.mass_kg
         self.social_force_params = kcrowd.params_from_config(cfg.crowd, self.ped_mass, rc.radius_m)
@@ -346,12 +348,14 @@ class CrowdWorld:
         changed = newton.ModelFlags.BODY_PROPERTIES        # body_flags: parked slots KINEMATIC
         dr = c.randomization
         if dr.enabled:
-            lo, hi = dr.robot_mass_scale
+            (m_lo, m_hi), (t_lo, t_hi), (n_lo, n_hi) = dr.robot_mass_scale, dr.traction_scale, dr.depth_noise_scale
             wp.launch(kresets.randomize_worlds, dim=self.num_worlds, device=self.device, inputs=[
                 mask, c.seed, self.reset_count, self.forced_rng_key, self.robot_body, self.robot_mass0_kg,
-                self.robot_inertia0, float(lo), float(hi), float(dr.action_latency_prob),
+                self.robot_inertia0, float(m_lo), float(m_hi), float(dr.action_latency_prob),
+                float(t_lo), float(t_hi), float(n_lo), float(n_hi),
             ], outputs=[self.model.body_mass, self.model.body_inv_mass, self.model.body_inertia,
-                        self.model.body_inv_inertia, self.robot_mass_scale, self.action_latency_steps])
+                        self.model.body_inv_inertia, self.robot_mass_scale, self.action_latency_steps,
+                        self.robot_traction_scale, self.depth_noise_scale])
             changed = changed | newton.ModelFlags.BODY_INERTIAL_PROPERTIES
         # the solver's effective inverse masses follow the flags and masses (one kernel)
         self.solver.notify_model_changed(changed)
@@ -383,8 +387,8 @@ class CrowdWorld:
                   inputs=[self.ped_first_body, self.ped_drive], outputs=[s.body_f])
         wp.launch(kcontrol.robot_pd_drive, dim=self.num_worlds, device=self.device, inputs=[
             s.body_q, s.body_qd, self.robot_body, self.cmd_vel, self.cmd_yaw, self.robot_mass, self.robot_inertia_z,
-            rc.velocity_kp_per_s, rc.max_accel_mps2, rc.heading_kp_per_s2, rc.heading_kd_per_s,
-            rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2, self.robot_contact_force_N,
+            rc.velocity_kp_per_s, rc.max_accel_mps2, self.robot_traction_scale, rc.heading_kp_per_s2,
+            rc.heading_kd_per_s, rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2, self.robot_contact_force_N,
             rc.contact_admittance_mps_per_N, rc.max_speed_mps], outputs=[s.body_f])
         self.robot_contact_force_N.zero_()               # read; the contact kernel sums this substep's
         wp.launch(kcontact.robot_person_contact, dim=(self.num_worlds, self.max_peds), device=self.device, inputs=[
