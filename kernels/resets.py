@@ -237,8 +237,10 @@ def randomize_worlds(
     reset_count: wp.array(dtype=wp.int32),           # already bumped by reset_worlds for this reset
     forced_rng_key: wp.array(dtype=wp.int32),
     robot_body: wp.array(dtype=wp.int32),
-    robot_mass0_kg: wp.array(dtype=float),           # nominal mass and inertia of each world's robot
+    robot_mass0_kg: wp.array(dtype=float),           # nominal mass and inertia of each world's robot,
     robot_inertia0: wp.array(dtype=wp.mat33),
+    robot_inv_mass0: wp.array(dtype=float),          # and their inverses as the model has them
+    robot_inv_inertia0: wp.array(dtype=wp.mat33),
     mass_scale_lo: float,
     mass_scale_hi: float,
     latency_prob: float,
@@ -266,12 +268,13 @@ def randomize_worlds(
     rng = wp.rand_init(seed + 104729, world_rng_key(w, reset_count[w], forced_rng_key[w]))   # its own stream
     k = mass_scale_lo + (mass_scale_hi - mass_scale_lo) * wp.randf(rng)
     rb = robot_body[w]
-    m = robot_mass0_kg[w] * k
-    body_mass[rb] = m
-    body_inv_mass[rb] = 1.0 / m
-    inertia = robot_inertia0[w] * k
-    body_inertia[rb] = inertia
-    body_inv_inertia[rb] = wp.inverse(inertia)
+    # the inverses scale the model's own (not wp.inverse of the scaled value): at k = 1 every value is the
+    # nominal one bit for bit, so a run with randomisation on but a factor at 1 is the nominal run
+    inv_k = 1.0 / k
+    body_mass[rb] = robot_mass0_kg[w] * k
+    body_inv_mass[rb] = robot_inv_mass0[w] * inv_k
+    body_inertia[rb] = robot_inertia0[w] * k
+    body_inv_inertia[rb] = robot_inv_inertia0[w] * inv_k
     robot_mass_scale[w] = k
     lat = int(0)
     if wp.randf(rng) < latency_prob:

@@ -67,6 +67,26 @@ def test_heavier_robot_accelerates_as_its_drive_saturates():
     np.testing.assert_allclose(v2 / v0, 0.5, atol=0.08)
 
 
+def test_randomisation_at_unit_factors_is_the_nominal_run():
+    """Randomisation switched on with every factor at 1 leaves the robot's mass, inertia and their inverses bit
+    for bit as the model has them, and the episode bit for bit as it was: a factor measured against the nominal
+    run is then the factor alone (a recomputed inverse inertia, 1 ulp off, had moved 39 of 360 trials)."""
+    nominal, unit = make_env(), make_env(action_latency_prob=1e-9)
+    assert unit.cfg.randomization.enabled
+    rb = nominal.world.robot_body.numpy()
+    for name in ("body_mass", "body_inv_mass", "body_inertia", "body_inv_inertia"):
+        np.testing.assert_array_equal(getattr(unit.world.model, name).numpy()[rb],
+                                      getattr(nominal.world.model, name).numpy()[rb], err_msg=name)
+    a = torch.tensor([[1.0, 0.3, 0.5]]).repeat(4, 1)       # full speed, veering, the camera turning
+    for env in (nominal, unit):
+        env.reset_trials(np.zeros(4, np.int32), np.arange(4, dtype=np.int32), np.arange(4, dtype=np.int32),
+                         np.zeros(4))
+        for _ in range(10):
+            env.step(a)
+    for x, y in zip(nominal.robot_pose(), unit.robot_pose()):
+        assert torch.equal(x, y)
+
+
 def test_slippery_floor_halves_the_acceleration():
     """traction_scale 0.5 halves the drive's acceleration limit: from rest, under saturation, half the speed."""
     nominal = make_env()

@@ -186,6 +186,8 @@ class CrowdWorld:
         # nominal robot mass / inertia per world, and the per-world draws of domain randomisation
         self.robot_mass0_kg = wp.array(model.body_mass.numpy()[bws], dtype=float, device=dev)
         self.robot_inertia0 = wp.array(model.body_inertia.numpy()[bws], dtype=wp.mat33, device=dev)
+        self.robot_inv_mass0 = wp.array(model.body_inv_mass.numpy()[bws], dtype=float, device=dev)
+        self.robot_inv_inertia0 = wp.array(model.body_inv_inertia.numpy()[bws], dtype=wp.mat33, device=dev)
         self.robot_mass_scale = wp.ones(self.num_worlds, dtype=float, device=dev)
         self.action_latency_steps = wp.zeros(self.num_worlds, dtype=wp.int32, device=dev)
         self.robot_traction_scale = wp.ones(self.num_worlds, dtype=float, device=dev)
@@ -351,7 +353,8 @@ class CrowdWorld:
             (m_lo, m_hi), (t_lo, t_hi), (n_lo, n_hi) = dr.robot_mass_scale, dr.traction_scale, dr.depth_noise_scale
             wp.launch(kresets.randomize_worlds, dim=self.num_worlds, device=self.device, inputs=[
                 mask, c.seed, self.reset_count, self.forced_rng_key, self.robot_body, self.robot_mass0_kg,
-                self.robot_inertia0, float(m_lo), float(m_hi), float(dr.action_latency_prob),
+                self.robot_inertia0, self.robot_inv_mass0, self.robot_inv_inertia0, float(m_lo), float(m_hi),
+                float(dr.action_latency_prob),
                 float(t_lo), float(t_hi), float(n_lo), float(n_hi),
             ], outputs=[self.model.body_mass, self.model.body_inv_mass, self.model.body_inertia,
                         self.model.body_inv_inertia, self.robot_mass_scale, self.action_latency_steps,
