@@ -367,8 +367,9 @@ def noise_and_push_history_kernel(
 
     Noise (structured-light/stereo model): each valid pixel drops out (0) with ``dropout_prob``; the others get
     ``z' = z + N(0, (c z^2)^2)``, clamped to [min_range, max_range] so that noise never turns a valid pixel
-    invalid; world w's c and dropout probability are scaled by ``noise_scale[w]`` (domain randomisation). Draws are counter based: ``wp.rand_init(hash(seed, world, frame_counter[world]),
-    pixel)``, so a world's frames are reproducible and independent of how many worlds run.
+    invalid; world w's c and dropout probability are scaled by ``noise_scale[w]`` (domain randomisation).
+    Draws are counter based: ``wp.rand_init(hash(seed, world, frame_counter[world]), pixel)``, so a world's
+    frames are reproducible and independent of how many worlds run.
 
     ``history`` is ``(N, K * C, H, W)``, channel ``k * C + c``, frame ``k = 0`` oldest, ``K - 1`` newest,
     values z / max_range in [0, 1] (0 invalid). It is a shift register (each thread moves its own pixel's

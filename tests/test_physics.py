@@ -537,8 +537,8 @@ def _impact_peaks(cases, substeps: int, duration_s: float = 0.6, leg_speeds=None
         if admittance is not None:
             wp.launch(kcontrol.robot_pd_drive, dim=M, device=DEV, inputs=[
                 s0.body_q, s0.body_qd, robot_body, cmd, z(M), m_r, 1.0, rc.velocity_kp_per_s, rc.max_accel_mps2,
-                wp.ones(M, dtype=float, device=DEV), rc.heading_kp_per_s2, rc.heading_kd_per_s, rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2,
-                sensed, admittance, rc.max_speed_mps], outputs=[s0.body_f])
+                wp.ones(M, dtype=float, device=DEV), rc.heading_kp_per_s2, rc.heading_kd_per_s, rc.max_yaw_rate_radps,
+                rc.max_yaw_accel_radps2, sensed, admittance, rc.max_speed_mps], outputs=[s0.body_f])
         sensed.zero_()
         wp.launch(kcontact.robot_person_contact, dim=(M, 1), device=DEV, inputs=[
             s0.body_q, s0.body_qd, model.body_com, robot_body, first_body, active, part_hh, part_r, part_oz,

@@ -27,7 +27,8 @@ def test_config_errors_name_the_field():
         RandomizationConfig(robot_mass_scale=(1.5, 1.0))
     with pytest.raises(ConfigError, match="randomization.action_latency_prob"):
         RandomizationConfig(action_latency_prob=1.5)
-    with pytest.raises(ConfigError, match=r"randomization.traction_scale\[0\]=0.05 is out of range; allowed \[0.1, 4.0\]"):
+    with pytest.raises(ConfigError,
+                       match=r"randomization.traction_scale\[0\]=0.05 is out of range; allowed \[0.1, 4.0\]"):
         RandomizationConfig(traction_scale=(0.05, 1.0))
     with pytest.raises(ConfigError, match=r"randomization.depth_noise_scale\[1\]"):
         RandomizationConfig(depth_noise_scale=(2.0, 1.0))

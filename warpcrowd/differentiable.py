@@ -182,8 +182,8 @@ class ContactHorizon:
         wp.launch(kcontrol.robot_pd_drive, dim=N, device=dev, inputs=[
             s0.body_q, s0.body_qd, w.robot_body, cmd_vel, cmd_yaw, w.robot_mass, w.robot_inertia_z,
             rc.velocity_kp_per_s, rc.max_accel_mps2, w.robot_traction_scale, rc.heading_kp_per_s2,
-            rc.heading_kd_per_s, rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2, sensed_in, rc.contact_admittance_mps_per_N,
-            rc.max_speed_mps], outputs=[s0.body_f])
+            rc.heading_kd_per_s, rc.max_yaw_rate_radps, rc.max_yaw_accel_radps2, sensed_in,
+            rc.contact_admittance_mps_per_N, rc.max_speed_mps], outputs=[s0.body_f])
         wp.launch(kcontact.robot_person_contact, dim=(N, P), device=dev, inputs=[
             s0.body_q, s0.body_qd, self.model.body_com, w.robot_body, w.ped_first_body, w.ped_active,
             w.part_half_height, w.part_radius, w.part_offset_z, rc.radius_m, rc.height_m,
