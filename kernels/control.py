@@ -63,7 +63,8 @@ def robot_pd_drive(
     inertia_z: float,
     velocity_kp: float,
     max_accel: float,
-    accel_scale: wp.array(dtype=float),              # per world x max_accel (randomization.traction_scale)
+    accel_scale: wp.array(dtype=float),              # per world x max_accel and x max_yaw_accel (the floor's grip,
+                                                     # randomization.traction_scale: the wheels turn the base too)
     heading_kp: float,
     heading_kd: float,
     max_yaw_rate: float,
@@ -101,7 +102,8 @@ def robot_pd_drive(
     yaw = yaw_of(wp.transform_get_rotation(body_q[rb]))
     err = wrap_angle(cmd_yaw[w] - yaw)
     omega_d = wp.clamp(heading_kp / wp.max(heading_kd, 1.0e-3) * err, -max_yaw_rate, max_yaw_rate)
-    alpha = wp.clamp(heading_kd * (omega_d - omega), -max_yaw_accel, max_yaw_accel)
+    alpha_max = max_yaw_accel * accel_scale[w]
+    alpha = wp.clamp(heading_kd * (omega_d - omega), -alpha_max, alpha_max)
     # atomic_add, not body_f[rb] = body_f[rb] + ...: same sum, but an in-place read-modify-write has a
     # wrong adjoint under wp.Tape (the store's adjoint does not clear the gradient the load then adds to)
     wp.atomic_add(body_f, rb, wp.spatial_vector(wp.vec3(acc[0] * mass, acc[1] * mass, 0.0),

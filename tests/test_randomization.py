@@ -42,15 +42,19 @@ def test_config_errors_name_the_field():
     assert RandomizationConfig(depth_noise_scale=(0.0, 2.0)).enabled
 
 
-def forward_speed_after(env, steps=3):
-    """Robot speed [m/s] along its heading after ``steps`` control steps of full-speed-ahead from rest."""
+def velocity_after(env, action, steps):
+    """Planar velocity (vx, vy, omega) [m/s, rad/s] after ``steps`` control steps of ``action`` from rest."""
     env.reset_trials(np.zeros(4, np.int32), np.arange(4, dtype=np.int32), np.arange(4, dtype=np.int32), np.zeros(4))
-    a = torch.zeros((4, 3))
-    a[:, 0] = 1.0                                    # speed +1 = max speed, heading and camera straight ahead
+    a = torch.tensor(action, dtype=torch.float32).repeat(4, 1)
     for _ in range(steps):
         env.step(a)
-    _, vel = env.robot_pose()
-    return torch.linalg.norm(vel[:, :2], dim=1).numpy()
+    return env.robot_pose()[1].numpy()
+
+
+def forward_speed_after(env, steps=3):
+    """Robot speed [m/s] along its heading after ``steps`` control steps of full-speed-ahead from rest."""
+    vel = velocity_after(env, [1.0, 0.0, 0.0], steps)  # speed +1 = max speed, heading and camera straight ahead
+    return np.linalg.norm(vel[:, :2], axis=1)
 
 
 def test_heavier_robot_accelerates_as_its_drive_saturates():
@@ -96,6 +100,16 @@ def test_slippery_floor_halves_the_acceleration():
     v0 = forward_speed_after(nominal, 3)             # 0.3 s at 1.5 m/s^2: ~0.45 m/s, below the 1.2 m/s cap
     v_half = forward_speed_after(slippery, 3)
     np.testing.assert_allclose(v_half / v0, 0.5, atol=0.08)
+
+
+def test_slippery_floor_halves_the_turning_acceleration():
+    """The wheels also turn the base: traction 0.5 halves the yaw acceleration limit (6 rad/s^2), so a turn from
+    rest, saturated (kd (omega_d - omega) > 6 while omega < 1.4 rad/s), gains yaw rate half as fast."""
+    turn = [-1.0, 0.0, 1.0]                          # stand still (speed -1 = 0 m/s), camera pi/4 left
+    w0 = velocity_after(make_env(), turn, 2)[:, 2]   # 0.2 s at 6 rad/s^2: ~1.2 rad/s, below the 2 rad/s cap
+    w_half = velocity_after(make_env(traction_scale=(0.5, 0.5)), turn, 2)[:, 2]
+    assert np.all(w0 > 0.8)
+    np.testing.assert_allclose(w_half / w0, 0.5, atol=0.08)
 
 
 def test_new_factors_draw_after_the_old_ones():

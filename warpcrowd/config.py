@@ -390,7 +390,7 @@ class RandomizationConfig(_Validated):
 
     robot_mass_scale: tuple[float, float] = (1.0, 1.0)   # robot body mass and inertia x U(lo, hi); the drive
                                                          # keeps assuming the nominal mass (a model mismatch)
-    traction_scale: tuple[float, float] = (1.0, 1.0)     # the drive's acceleration limit (robot.max_accel_mps2)
+    traction_scale: tuple[float, float] = (1.0, 1.0)     # the drive's grip: robot.max_accel_mps2, max_yaw_accel_radps2
                                                          # x U(lo, hi): motor authority, and on a slippery floor
                                                          # the wheels' grip (an omni base cannot push harder
                                                          # than mu m g)
