@@ -22,6 +22,7 @@ import importlib.util
 import json
 import math
 import os
+import subprocess
 
 import numpy as np
 import pytest
@@ -125,6 +126,12 @@ def test_eval_cli_json_table_and_bit_for_bit(tmp_path, capsys):
         assert k in meta
     assert meta["device"] == "cpu" and meta["versions"]["warp"] and meta["versions"]["torch"]
     assert meta["card"].startswith("CPU: ")                         # the machine, not only the device
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    assert meta["git_commit"] == (head or None)                     # the code it ran (None outside a clone)
+    if head:
+        changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "warpcrowd", "kernels",
+                                  "train"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        assert meta["git_code_modified"] == bool(changed)
     assert first["example_trajectory"]["trial"] == 2 and len(first["example_trajectory"]["robot_xy"]) > 1
 
     first["meta"].pop("date")

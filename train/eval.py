@@ -142,17 +142,24 @@ def _sha256(path: str) -> str:
     return h.hexdigest()
 
 
-def _git_commit() -> str | None:
+def _git_state() -> tuple[str | None, bool | None]:
+    """(HEAD commit, whether the code differs from it: tracked changes under warpcrowd/, kernels/, train/).
+
+    Read when the evaluation starts: a commit made while it runs is not the code it ran."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-        return out.stdout.strip() or None
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        diff = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "warpcrowd", "kernels", "train"], cwd=root,
+                              capture_output=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
-        return None
+        return None, None
+    commit = head.stdout.strip() or None
+    return commit, (diff.returncode != 0 if commit and diff.returncode in (0, 1) else None)
 
 
 def main(argv=None):
     args = parse(argv)
+    git_commit, git_dirty = _git_state()
     if args.trials < 1:
         raise ConfigError(f"--trials={args.trials} is out of range; allowed >= 1")
     if args.checkpoint is not None and not os.path.isfile(args.checkpoint):
@@ -222,7 +229,7 @@ def main(argv=None):
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "device": str(env.device), "card": machine_info(str(env.device))[0], "versions": ev.versions(),
             "numerics": numerics_info(),
-            "git_commit": _git_commit(),
+            "git_commit": git_commit, "git_code_modified": git_dirty,
             "method": method, "checkpoint": args.checkpoint, "baseline_params": bparams,
             "checkpoint_sha256": _sha256(args.checkpoint) if args.checkpoint else None,
             "seed": cfg.seed, "num_trials": len(specs), "num_envs": cfg.num_envs,
