@@ -145,3 +145,18 @@ def test_resume_refuses_a_checkpoint_with_code(tmp_path):
     with pytest.raises(CheckpointError, match="evil.pt"):
         load_checkpoint(bad)
     assert not marker.exists()
+
+
+@pytest.mark.parametrize("flag", ["--init_from", "--resume"])
+def test_bad_checkpoint_flag_is_one_line_and_status_2(tmp_path, capsys, flag):
+    """A file that is not a checkpoint, given to train/run.py, is a clear one-line error (exit status 2, the
+    file named), as a bad config value is, not a traceback."""
+    from train.run import main
+    from warpcrowd.cli import run_main
+
+    bad = tmp_path / "notes.pt"
+    bad.write_text("not a checkpoint")
+    with pytest.raises(SystemExit) as e:
+        run_main(lambda: main(COMMON + ["--max_iterations", "1", flag, str(bad), "--log_dir", str(tmp_path / "run")]))
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.startswith("error: checkpoint") and "notes.pt" in err

@@ -28,8 +28,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import StrictParser, add_common_args, config_from_args, density_arg  # noqa: E402
-from warpcrowd.config import ConfigError  # noqa: E402
+from warpcrowd.cli import StrictParser, add_common_args, config_from_args, density_arg, user_errors  # noqa: E402
 
 import warp as wp  # noqa: E402
 
@@ -119,17 +118,6 @@ def _check_args(args, have_policy: bool):
                 os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise PlayError("--viewer gl needs a display (no DISPLAY set); use --viewer viser or rerun "
                             "(browser), or --usd and open the stage in usdview")
-
-
-def _user_errors() -> tuple[type[BaseException], ...]:
-    errs: list[type[BaseException]] = [ConfigError, PlayError]
-    from scenes_usd.usd_io import StageError
-    from warpcrowd.recording import RecordingError
-
-    errs += [StageError, RecordingError]
-    if "warpcrowd.checkpoint" in sys.modules:
-        errs.append(sys.modules["warpcrowd.checkpoint"].CheckpointError)
-    return tuple(errs)
 
 
 # ------------------------------------------------------------------------------------------------ parts
@@ -362,7 +350,7 @@ def main(argv=None, policy=None) -> int:
     args = parse(argv)                                 # argparse exits 2 on a bad flag, with a suggestion
     try:
         play(args, policy=policy)
-    except _user_errors() as e:
+    except (PlayError, *user_errors()) as e:
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
     return 0

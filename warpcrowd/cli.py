@@ -174,10 +174,21 @@ def config_from_args(args, base: WarpCrowdConfig | None = None) -> WarpCrowdConf
     return cfg
 
 
+# Errors that mean bad input, each naming the field or file and what is wrong: a command prints them as one line.
+USER_ERRORS = (("warpcrowd.config", "ConfigError"), ("warpcrowd.checkpoint", "CheckpointError"),
+               ("scenes_usd.usd_io", "StageError"), ("warpcrowd.recording", "RecordingError"))
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """The bad-input exception classes of the modules loaded so far (one not loaded cannot have raised)."""
+    return tuple(getattr(sys.modules[mod], name) for mod, name in USER_ERRORS if mod in sys.modules)
+
+
 def run_main(main):
-    """Run ``main()``; configuration errors print one clear line and exit with status 2."""
+    """Run ``main()``; bad input (config, flags, checkpoint, USD stage, recording) prints one clear line and
+    exits with status 2."""
     try:
         return main()
-    except ConfigError as e:
+    except user_errors() as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
