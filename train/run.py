@@ -44,7 +44,8 @@ def parse(argv=None):
     p.add_argument("--robot_mass_scale", type=density_arg, default=None, metavar="LOW:HIGH",
                    help="domain randomisation: robot mass x U(LOW, HIGH) per episode (default 1:1, off)")
     p.add_argument("--traction_scale", type=density_arg, default=None, metavar="LOW:HIGH",
-                   help="domain randomisation: the drive's acceleration limit x U(LOW, HIGH) (default 1:1, off)")
+                   help="domain randomisation: the drive's acceleration limits (linear, yaw) x U(LOW, HIGH) "
+                        "(default 1:1, off)")
     p.add_argument("--depth_noise_scale", type=density_arg, default=None, metavar="LOW:HIGH",
                    help="domain randomisation: depth noise and dropout x U(LOW, HIGH) (default 1:1, off)")
     p.add_argument("--action_latency_prob", type=float, default=None,
