@@ -130,7 +130,7 @@ def test_eval_cli_json_table_and_bit_for_bit(tmp_path, capsys):
     assert meta["git_commit"] == (head or None)                     # the code it ran (None outside a clone)
     if head:
         changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "warpcrowd", "kernels",
-                                  "train"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+                                  "scenes_usd", "train"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
         assert meta["git_code_modified"] == bool(changed)
     assert first["example_trajectory"]["trial"] == 2 and len(first["example_trajectory"]["robot_xy"]) > 1
 

@@ -142,14 +142,17 @@ def _sha256(path: str) -> str:
     return h.hexdigest()
 
 
+CODE_DIRS = ("warpcrowd", "kernels", "scenes_usd", "train")   # what an evaluation's result depends on
+
+
 def _git_state() -> tuple[str | None, bool | None]:
-    """(HEAD commit, whether the code differs from it: tracked changes under warpcrowd/, kernels/, train/).
+    """(HEAD commit, whether the code differs from it: tracked changes under CODE_DIRS).
 
     Read when the evaluation starts: a commit made while it runs is not the code it ran."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-        diff = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "warpcrowd", "kernels", "train"], cwd=root,
+        diff = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", *CODE_DIRS], cwd=root,
                               capture_output=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None, None
