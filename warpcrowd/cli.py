@@ -14,7 +14,7 @@ import json
 import os
 import sys
 
-from warpcrowd.config import ConfigError, CrowdConfig, PhysicsConfig, SceneConfig, WarpCrowdConfig
+from warpcrowd.config import ConfigError, CrowdConfig, PhysicsConfig, SceneConfig, WarpCrowdConfig, json_value
 
 
 class StrictParser(argparse.ArgumentParser):
@@ -104,19 +104,14 @@ def apply_overrides(cfg: WarpCrowdConfig, items: list[str]) -> None:
                 raise ConfigError(f"--set {item!r}: unknown config section {name!r}")
             obj = getattr(obj, name)
         leaf = parts[-1]
-        names = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else set()
-        if leaf not in names:
-            raise ConfigError(f"--set {item!r}: unknown key {leaf!r}; allowed {sorted(names)}")
+        fields = {f.name: f for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else {}
+        if leaf not in fields:
+            raise ConfigError(f"--set {item!r}: unknown key {leaf!r}; allowed {sorted(fields)}")
         try:
             value = json.loads(text)
         except json.JSONDecodeError:
             value = text
-        old = getattr(obj, leaf)
-        if isinstance(old, float) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if isinstance(old, tuple) and isinstance(value, list):     # JSON has no tuples: (low, high) ranges
-            value = tuple(float(x) if isinstance(x, int) and not isinstance(x, bool) else x for x in value)
-        setattr(obj, leaf, value)
+        setattr(obj, leaf, json_value(fields[leaf], value))
     cfg.validate()
 
 

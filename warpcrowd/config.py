@@ -35,6 +35,20 @@ def _check(name: str, value: Any, lo: float | None = None, hi: float | None = No
         raise ConfigError(f"{name}={value!r} is out of range; allowed {rng}")
 
 
+def json_value(f: dataclasses.Field, value: Any) -> Any:
+    """A JSON value for config field ``f`` (a --config file, a checkpoint's config, --set): an int where a float
+    is wanted becomes a float, and a list where a tuple is wanted (JSON has no tuples) a tuple of floats."""
+    def num(x):
+        return float(x) if isinstance(x, int) and not isinstance(x, bool) else x
+
+    typ = str(f.type)                               # a string: this module uses postponed annotations
+    if typ.startswith("float"):
+        return num(value)
+    if typ.startswith("tuple") and isinstance(value, list):
+        return tuple(num(x) for x in value)
+    return value
+
+
 def _check_bool(name: str, value: Any) -> None:
     if not isinstance(value, bool):
         raise ConfigError(f"{name} must be true or false, got {value!r}")
@@ -516,15 +530,11 @@ class WarpCrowdConfig(_Validated):
             if sub is not None:
                 if not isinstance(v, dict):
                     raise ConfigError(f"config key {k!r} must be a mapping, got {type(v).__name__}")
-                names = {f.name for f in dataclasses.fields(sub)}
-                unknown = set(v) - names
+                fields = {f.name: f for f in dataclasses.fields(sub)}
+                unknown = set(v) - set(fields)
                 if unknown:
-                    raise ConfigError(f"unknown keys {sorted(unknown)} in {k!r}; allowed {sorted(names)}")
-                if k == "crowd" and v.get("density_range_ppm2") is not None:
-                    v = dict(v, density_range_ppm2=tuple(v["density_range_ppm2"]))
-                if k == "randomization":                       # JSON has no tuples
-                    v = {n: tuple(x) if isinstance(x, list) else x for n, x in v.items()}
-                kwargs[k] = sub(**v)
+                    raise ConfigError(f"unknown keys {sorted(unknown)} in {k!r}; allowed {sorted(fields)}")
+                kwargs[k] = sub(**{n: json_value(fields[n], x) for n, x in v.items()})
             else:
                 kwargs[k] = v
         return cls(**kwargs)

@@ -354,8 +354,7 @@ class CrowdWorld:
             wp.launch(kresets.randomize_worlds, dim=self.num_worlds, device=self.device, inputs=[
                 mask, c.seed, self.reset_count, self.forced_rng_key, self.robot_body, self.robot_mass0_kg,
                 self.robot_inertia0, self.robot_inv_mass0, self.robot_inv_inertia0, float(m_lo), float(m_hi),
-                float(dr.action_latency_prob),
-                float(t_lo), float(t_hi), float(n_lo), float(n_hi),
+                float(dr.action_latency_prob), float(t_lo), float(t_hi), float(n_lo), float(n_hi),
             ], outputs=[self.model.body_mass, self.model.body_inv_mass, self.model.body_inertia,
                         self.model.body_inv_inertia, self.robot_mass_scale, self.action_latency_steps,
                         self.robot_traction_scale, self.depth_noise_scale])
