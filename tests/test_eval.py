@@ -126,6 +126,7 @@ def test_eval_cli_json_table_and_bit_for_bit(tmp_path, capsys):
         assert k in meta
     assert meta["device"] == "cpu" and meta["versions"]["warp"] and meta["versions"]["torch"]
     assert meta["card"].startswith("CPU: ")                         # the machine, not only the device
+    assert meta["numerics"]["cpu_id"] and meta["numerics"]["torch_num_threads"] >= 1   # what decides the bits
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
     assert meta["git_commit"] == (head or None)                     # the code it ran (None outside a clone)
     if head:
@@ -147,6 +148,20 @@ def test_eval_cli_json_table_and_bit_for_bit(tmp_path, capsys):
 
 
 # --------------------------------------------------------------------------- 3. baselines, checkpoints
+
+
+def test_cpu_id_tells_apart_cpus_of_one_model_name(tmp_path):
+    """Two VMs that both say "AMD EPYC" (Zen 3 with AVX2, Zen 5 with AVX-512) differ in family and model."""
+    from warpcrowd.device import cpu_id
+
+    block = "processor\t: {p}\nvendor_id\t: AuthenticAMD\ncpu family\t: {f}\nmodel\t\t: {m}\nmodel name\t: AMD EPYC\n"
+    zen5 = tmp_path / "zen5"
+    zen5.write_text(block.format(p=0, f=26, m=2) + "\n" + block.format(p=1, f=99, m=9))   # the first block counts
+    zen3 = tmp_path / "zen3"
+    zen3.write_text(block.format(p=0, f=25, m=1))
+    assert cpu_id(str(zen5)) == "AuthenticAMD family 26 model 2"
+    assert cpu_id(str(zen3)) == "AuthenticAMD family 25 model 1"
+    assert cpu_id(str(tmp_path / "none")) not in ("", None)       # no /proc/cpuinfo: the architecture
 
 
 def test_training_differences_names_the_dynamics_a_checkpoint_did_not_see():

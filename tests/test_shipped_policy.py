@@ -41,7 +41,8 @@ def test_shipped_checkpoint_loads_weights_only_and_runs_on_cpu():
 # last bit in torch's convolutions (its vector kernels differ by CPU) and the crowd grows that into other
 # outcomes (README, "What is deterministic"). Each file here is the same command's first wave on one CPU.
 REFERENCE = "benchmarks/results/eval/policy_h200_5m_cpu360.json"          # the README's table
-SAME_COMMAND_OTHER_CPUS = ("benchmarks/results/eval/policy_h200_5m_amd_cpu360.json",)
+SAME_COMMAND_OTHER_CPUS = ("benchmarks/results/eval/policy_h200_5m_amd_cpu360.json",          # AVX2, no numerics
+                           "benchmarks/results/eval/policy_h200_5m_amd_avx512_cpu360.json")   # family 26
 IDENTITY = ("layout", "episode", "rng_key", "num_pedestrians")           # the trial's draw, not its rollout
 
 
@@ -52,12 +53,18 @@ def _first_wave(path):
 
 
 def _made_on_this_kind_of_cpu(meta, here):
-    rec = meta.get("numerics")
-    return meta["card"] == here["cpu"] and (rec is None or rec["torch_cpu_capability"] == here["torch_cpu_capability"])
+    """Bit for bit is promised only where the file records the same CPU (vendor, family, model), torch kernels
+    and thread count. The model name is not enough: on an "AMD EPYC" VM with AVX-512 (family 26) trial 1 made
+    another contact count than in policy_h200_5m_amd_cpu360.json, from an "AMD EPYC" VM whose other files of
+    those days record AVX2; that file records no numerics, and files that record none get the outcome check
+    alone."""
+    rec = meta.get("numerics") or {}
+    keys = ("cpu_id", "torch_cpu_capability", "torch_num_threads")
+    return meta["card"] == here["cpu"] and all(k in rec and rec[k] == here[k] for k in keys)
 
 
 def _first_wave_here(tmp_path, method_args):
-    """The first wave (45 trials at --num_envs 45) of the reference command, run here on the CPU."""
+    """The first wave (45 trials at --num_envs 45) of the reference command, run here on the CPU: its JSON."""
     import subprocess
     import sys
 
@@ -65,7 +72,7 @@ def _first_wave_here(tmp_path, method_args):
     subprocess.run([sys.executable, "train/eval.py", *method_args, "--trials", "45", "--num_envs", "45",
                     "--device", "cpu", "--no_progress", "--out", str(out)], cwd=ROOT, check=True,
                    capture_output=True, timeout=1800)
-    return json.loads(out.read_text())["trials"]
+    return json.loads(out.read_text())
 
 
 def _assert_same_draws(ours, committed):
@@ -98,11 +105,10 @@ def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
     not from one of like success (the other trained policies pass it)."""
     import warnings
 
-    from warpcrowd.device import numerics_info
     from warpcrowd.stats import mcnemar_exact_p
 
-    ours = _first_wave_here(tmp_path, ["--checkpoint", os.path.join(SHIPPED, "model_49.pt")])
-    here = numerics_info()
+    run = _first_wave_here(tmp_path, ["--checkpoint", os.path.join(SHIPPED, "model_49.pt")])
+    ours, here = run["trials"], run["meta"]["numerics"]    # what the evaluation itself ran on (its threads)
 
     refs = {p: _first_wave(p) for p in (REFERENCE, *SAME_COMMAND_OTHER_CPUS)}
     committed = refs[REFERENCE][1]
@@ -114,7 +120,8 @@ def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
 
     same_cpu = [trials for meta, trials in refs.values() if _made_on_this_kind_of_cpu(meta, here)]
     if not same_cpu:
-        warnings.warn(f"no committed evaluation was made on {here['cpu']} ({here['torch_cpu_capability']}): "
+        warnings.warn(f"no committed evaluation was made on {here['cpu_id']} ({here['torch_cpu_capability']}, "
+                      f"{here['torch_num_threads']} threads): "
                       "only the outcome check ran")
         return
     _assert_same_trials(ours, same_cpu[0])
@@ -124,5 +131,5 @@ def test_path_follower_reproduces_its_committed_table_on_any_cpu(tmp_path):
     """Without a network the whole rollout (crowd, contacts, robot, metrics) is the same on any CPU: the
     path follower's first wave repeats its committed file (made on an Intel Xeon VM; repeated on an AMD
     EPYC) bit for bit. A change to the physics, the crowd or the trial draw fails this."""
-    ours = _first_wave_here(tmp_path, ["--baseline", "follow"])
+    ours = _first_wave_here(tmp_path, ["--baseline", "follow"])["trials"]
     _assert_same_trials(ours, _first_wave("benchmarks/results/eval/baseline_follow_cpu360.json")[1])

@@ -74,5 +74,27 @@ def numerics_info() -> dict:
     import torch
     import warp as wp
 
-    return {"cpu": machine_info("cpu")[0], "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+    return {"cpu": machine_info("cpu")[0], "cpu_id": cpu_id(),
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "torch_num_threads": torch.get_num_threads(), "warp_cpu_compiler_flags": wp.config.cpu_compiler_flags}
+
+
+def cpu_id(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The CPU's vendor, family and model from /proc/cpuinfo (``"AuthenticAMD family 26 model 2"``), or
+    ``platform.machine()`` where there is none. The model name alone does not tell CPUs apart: VMs report
+    "AMD EPYC" for a Zen 3 with AVX2 and a Zen 5 with AVX-512 alike, and the two give other results."""
+    import platform
+
+    fields = {}
+    try:
+        with open(cpuinfo) as f:
+            for line in f:
+                if not line.strip():
+                    break                                     # the first processor's block is enough
+                key, _, value = line.partition(":")
+                fields[key.strip()] = value.strip()
+    except OSError:
+        pass
+    if "vendor_id" not in fields:
+        return platform.machine()
+    return f"{fields['vendor_id']} family {fields.get('cpu family', '?')} model {fields.get('model', '?')}"
