@@ -115,7 +115,8 @@ def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
     _assert_same_draws(ours, committed)
     ours_only = sum(a["success"] and not b["success"] for a, b in zip(ours, committed))
     ref_only = sum(b["success"] and not a["success"] for a, b in zip(ours, committed))
-    # measured on an AMD EPYC against the Intel file: 2 + 2 of 45 (and 7 with torch held to its scalar kernels)
+    # measured against the Intel file: 2 + 2 of 45 on an AVX2 AMD EPYC (7 with torch held to its scalar kernels),
+    # 4 + 3 on an AVX-512 one
     assert ours_only + ref_only <= 12 and mcnemar_exact_p(ours_only, ref_only) >= 0.01, (ours_only, ref_only)
 
     same_cpu = [trials for meta, trials in refs.values() if _made_on_this_kind_of_cpu(meta, here)]
