@@ -391,6 +391,7 @@ def test_follow_reaches_the_goal_in_an_empty_hallway():
         assert r["time_to_goal_s"] == pytest.approx(r["astar_reference_m"] / 0.8 + 0.3, abs=1.0)
         assert r["shield_rate"] is None
         assert r["blind_motion_rate"] < 0.05             # the follower drives where its camera looks
+        assert abs(r["look_minus_motion_deg"]) < 5.0 and abs(r["motion_minus_path_deg"]) < 10.0   # ... and along the path
 
 
 def test_shielded_follow_still_arrives_in_an_empty_hallway_and_reports_its_shield_rate():
@@ -461,6 +462,28 @@ def test_blind_motion_is_moving_outside_every_cameras_horizontal_view():
     assert front.tolist() == [False, False, True, True, True, False]
     rear = ev.blind_motion(vel, np.full(6, yaw), CameraRig(CameraConfig(extra_cameras=["rear"])))
     assert rear.tolist() == [False, False, True, True, False, False]
+
+
+def test_look_angles_against_motion_and_path_on_constructed_inputs():
+    """An L-shaped path (east 2 m, then north): a robot moving east with its camera 30 deg left of that, then
+    north-east while the path runs north; angles counter-clockwise positive, medians over moving steps."""
+    path = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    xy = np.array([[0.5, 0.1], [1.5, -0.1], [2.1, 1.0], [1.9, 1.5], [2.0, 1.8]])
+    tangent = ev.path_tangent_rad(xy, path)
+    np.testing.assert_allclose(tangent, np.radians([0, 0, 90, 90, 90]), atol=1e-9)
+    east, north_east = np.array([1.0, 0.0]), np.array([1.0, 1.0]) / math.sqrt(2)
+    vel = np.stack([east, east, north_east, north_east, north_east * 0.1])     # the last one too slow to count
+    yaw = np.radians([30.0, 30.0, 75.0, 75.0, 0.0])                           # the robot's (front camera's) heading
+    got = ev.look_angles_deg(vel, yaw, tangent, CameraRig(CameraConfig()))
+    # moving steps: look - motion = 30, 30, 30, 30; look - path = 30, 30, -15, -15; motion - path = 0, 0, -45, -45
+    assert got["look_minus_motion"] == pytest.approx(30.0)
+    assert got["look_minus_path"] == pytest.approx(7.5)
+    assert got["motion_minus_path"] == pytest.approx(-22.5)
+    # wrapped to (-180, 180]: a camera at 170 deg looking at motion at -170 deg is 20 deg to its right (-20)
+    w = ev.look_angles_deg(np.array([[math.cos(math.radians(-170)), math.sin(math.radians(-170))]]),
+                           np.radians([170.0]), np.zeros(1), CameraRig(CameraConfig()))
+    assert w["look_minus_motion"] == pytest.approx(-20.0)
+    assert ev.look_angles_deg(vel * 0.0, yaw, tangent, CameraRig(CameraConfig()))["look_minus_motion"] is None
 
 
 def test_hit_part_picks_the_leg_nearest_the_robot(rig_geom):

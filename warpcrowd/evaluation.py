@@ -283,6 +283,43 @@ def blind_motion(vel_xy_world: np.ndarray, yaw_rad: np.ndarray, rig: CameraRig,
     return (np.linalg.norm(v, axis=1) > min_speed_mps) & ~heading_in_view(heading, yaws, 0.5 * rig.hfov_rad)
 
 
+def _wrap_rad(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def path_tangent_rad(xy: np.ndarray, path_xy: np.ndarray) -> np.ndarray:
+    """(T,) direction [rad] of the path polyline ``path_xy`` (P, 2) at the point of it nearest each robot
+    position ``xy`` (T, 2): the way the A* path runs where the robot is."""
+    p = np.asarray(path_xy, np.float64).reshape(-1, 2)
+    x = np.asarray(xy, np.float64).reshape(-1, 2)
+    if len(p) < 2:
+        return np.zeros(len(x))
+    a, d = p[:-1], np.diff(p, axis=0)                                         # segments (S, 2)
+    dd = np.maximum((d * d).sum(1), 1e-12)
+    t = np.clip(((x[:, None, :] - a[None]) * d[None]).sum(-1) / dd, 0.0, 1.0)   # (T, S)
+    near = a[None] + t[..., None] * d[None]
+    k = np.argmin(((x[:, None, :] - near) ** 2).sum(-1), axis=1)
+    return np.arctan2(d[k, 1], d[k, 0])
+
+
+def look_angles_deg(vel_xy_world: np.ndarray, yaw_rad: np.ndarray, path_dir_rad: np.ndarray, rig: CameraRig,
+                    min_speed_mps: float = BLIND_MOTION_MIN_SPEED_MPS) -> dict:
+    """Medians [deg] over the moving steps (faster than ``min_speed_mps``) of where the robot looks and drives,
+    counter-clockwise positive: ``look_minus_motion`` (the front camera's axis against the direction of
+    travel; > 0: it looks left of where it drives), ``look_minus_path`` and ``motion_minus_path`` (against the
+    A* path's direction where the robot is, ``path_dir_rad``). ``None`` each where the robot never moved."""
+    v = np.asarray(vel_xy_world, np.float64).reshape(-1, 2)
+    moving = np.linalg.norm(v, axis=1) > min_speed_mps
+    if not moving.any():
+        return {"look_minus_motion": None, "look_minus_path": None, "motion_minus_path": None}
+    look = np.asarray(yaw_rad, np.float64).reshape(-1) + rig.yaw_offsets_rad[0]
+    motion = np.arctan2(v[:, 1], v[:, 0])
+    path = np.asarray(path_dir_rad, np.float64).reshape(-1)
+    med = lambda a: float(np.degrees(np.median(_wrap_rad(a)[moving])))  # noqa: E731
+    return {"look_minus_motion": med(look - motion), "look_minus_path": med(look - path),
+            "motion_minus_path": med(motion - path)}
+
+
 def points_in_camera_view(points_world: np.ndarray, robot_pose: Sequence[float], rig: CameraRig) -> np.ndarray:
     """(M,) bool: points inside at least one camera's frustum and depth range (occlusion ignored).
 
@@ -725,6 +762,7 @@ class _EvalContext:
             "shield_rate": int(h["acc_shield"][i]) / max(e, 1) if self.shield is not None else None,
             "blind_motion_rate": float(blind_motion(h["vel_h"][1: e + 1, i], h["pose_h"][1: e + 1, i, 2],
                                                     self.rig).mean()) if e >= 1 else None,
+            **{f"{k}_deg": a for k, a in self._look_angles(spec, h, i, e).items()},
             "jerk_rms_mps3": jerk_rms,
             "failure_cause": None, "failure_part": None, "hit_part_last_seen_s": None,
             "violation_initiator": None, "robot_approach_mps": None, "person_approach_mps": None,
@@ -743,6 +781,14 @@ class _EvalContext:
             rec["violation_bearing_deg"] = fa["bearing"]["bearing_deg"]
             rec["violation_sector"] = fa["bearing"]["sector"]
         return rec
+
+    def _look_angles(self, spec: TrialSpec, h: dict, i: int, e: int) -> dict:
+        if e < 1:
+            return {"look_minus_motion": None, "look_minus_path": None, "motion_minus_path": None}
+        ep = self.env.episodes
+        path = ep.path_xy[spec.layout, spec.episode, :int(ep.path_len[spec.layout, spec.episode])]
+        pose = h["pose_h"][1: e + 1, i]
+        return look_angles_deg(h["vel_h"][1: e + 1, i], pose[:, 2], path_tangent_rad(pose[:, :2], path), self.rig)
 
     def _astar_reference_m(self, spec: TrialSpec) -> float:
         """Arc length of the A* path from the start to where it first enters the goal radius [m]."""
@@ -822,6 +868,11 @@ def _mean(xs):
     return float(np.mean(xs)) if xs else None
 
 
+def _median(xs):
+    xs = [x for x in xs if x is not None]
+    return float(np.median(xs)) if xs else None
+
+
 def summarize(records: Sequence[dict]) -> dict:
     """Summary of a set of trial records (docs/metrics.md): the Table 1 keys plus the extra metrics."""
     n = len(records)
@@ -874,6 +925,8 @@ def summarize(records: Sequence[dict]) -> dict:
         "freezing_rate_mean": _mean([r["freezing_rate"] for r in records]),
         "shield_rate_mean": _mean([r.get("shield_rate") for r in records]),
         "blind_motion_rate_mean": _mean([r.get("blind_motion_rate") for r in records]),
+        **{f"{k}_median_deg": _median([r.get(f"{k}_deg") for r in records])
+           for k in ("look_minus_motion", "look_minus_path", "motion_minus_path")},
         "path_length_ratio_mean": _mean([r["path_length_ratio"] for r in reached]),
         "min_distance_mean_m": _mean([r["min_distance_m"] for r in records]),
         "intrusion_time_mean_s": _mean([r["intrusion_time_s"] for r in records]),
