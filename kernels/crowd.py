@@ -333,9 +333,10 @@ def update_goals(
     ped_lateral: wp.array2d(dtype=float),           # out: the walker's lane, lateral offset from the axis [m]
     ped_direction: wp.array2d(dtype=wp.int32),      # +1: toward (x1, y1); -1: toward (x0, y0)
     reached_radius: float,
+    lane_side: float,                               # +1: keep right (right-hand traffic); -1: keep left
     ped_goal: wp.array2d(dtype=wp.vec2),
 ):
-    """Walkers keep to the right half of their stream: their lane is their current lateral offset if that is
+    """Walkers keep to the right half of their stream (``lane_side`` = -1: the left half, mirrored throughout): their lane is their current lateral offset if that is
     on their right (at least ``LANE_MIN_OFFSET_M`` from the axis), else its mirror image; they head for a
     point ``LANE_LOOKAHEAD_M`` ahead on their lane (straight across first when on the wrong side), and turn
     round when they get within ``reached_radius`` of the end of the axis: a U-turn into the other lane, so
@@ -360,8 +361,8 @@ def update_goals(
     if wp.abs(end_s - s) <= wp.min(reached_radius, 0.3 * length):    # short axes: no flip-flopping
         d = -d
         ped_direction[w, i] = d
-    # the right of a walker heading +t is -nrm: its lane has the sign of -d
-    lane = -float(d) * wp.max(wp.abs(lateral), LANE_MIN_OFFSET_M)
+    # the right of a walker heading +t is -nrm: its lane has the sign of -d (of +d when keeping left)
+    lane = -float(d) * lane_side * wp.max(wp.abs(lateral), LANE_MIN_OFFSET_M)
     ped_lateral[w, i] = lane
     ahead = wp.clamp(s + float(d) * LANE_LOOKAHEAD_M, 0.0, length)
     if lateral * lane < 0.0:

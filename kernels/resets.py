@@ -75,6 +75,7 @@ def reset_worlds(
     speed_min: float,
     speed_max: float,
     bidirectional: int,
+    lane_side: float,                                # +1 right-hand traffic, -1 left-hand (crowd.traffic_side)
     park_kinematic: int,                             # 0: parked slots stay DYNAMIC, joints on (solved)
     # scratch
     perm: wp.array2d(dtype=wp.int32),                # (N, C)
@@ -204,7 +205,8 @@ def reset_worlds(
         t = wp.normalize(wp.vec2(axis[2], axis[3]) - a)
         lateral = wp.dot(q - a, wp.vec2(-t[1], t[0]))
         direction = int(1)
-        if bidirectional != 0 and lateral > 0.0:        # left half walks the other way: lanes from the start
+        if bidirectional != 0 and lateral * lane_side > 0.0:   # the half on the axis's left (right when
+            # keeping left) walks the other way: lanes from the start
             direction = -1
         ped_stream[w, p] = axis
         ped_lateral[w, p] = lateral

@@ -50,3 +50,45 @@ def test_mean_walking_speed_follows_weidmann_fundamental_diagram():
     # and it falls with density
     assert np.all(np.diff(res["speed_mps"]) < 0), msg
     print(msg)
+
+
+def test_walkers_keep_to_the_side_that_crowd_traffic_side_names():
+    """Right-hand traffic (the default): walkers heading +x walk at y < 0 and those heading -x at y > 0, from the
+    reset on and after 4 s of walking; with ``crowd.traffic_side="left"`` the same crowd mirrored (y > 0 for +x)."""
+    lay = F.corridor_layout(4.0, 12.0)
+    mean_y = {}
+    for side in ("right", "left"):
+        cfg = F.make_config(2, crowd=dict(max_pedestrians=24, density_ppm2=0.5, standing_fraction=0.0,
+                                          robot_repulsion_strength_N=0.0, traffic_side=side), seed=3)
+        ep = F.straight_episodes(1, start_xy=(0.0, 8.0), goal_xy=(1.0, 8.0))    # the robot outside the corridor
+        world = F.make_world(cfg, [lay], ep, forced_layouts=[0, 0])
+        world.reset_all()
+        act = F.actions_for_speed(world, 0.0)
+        pf, active = world.ped_first_body.numpy(), world.ped_active.numpy().astype(bool)
+        for phase in ("reset", "walked"):
+            if phase == "walked":
+                for _ in range(40):
+                    world.step(act)
+            q, qd = F.body_arrays(world)
+            b = pf[active]
+            inside = np.abs(q[b, 0]) < 4.0                          # away from the turning zones at the ends
+            if phase == "reset":
+                heading = np.where(world.ped_direction.numpy()[active] > 0, 1.0, -1.0)[inside]
+            else:
+                heading = np.sign(qd[b, 0])[inside]
+            y = q[b, 1][inside]
+            mean_y[side, phase] = (y[heading > 0].mean(), y[heading < 0].mean())
+    for phase in ("reset", "walked"):
+        plus_x, minus_x = mean_y["right", phase]
+        assert plus_x < -0.3 and minus_x > 0.3, (phase, mean_y["right", phase])
+        plus_x, minus_x = mean_y["left", phase]
+        assert plus_x > 0.3 and minus_x < -0.3, (phase, mean_y["left", phase])
+
+
+def test_traffic_side_is_checked():
+    import pytest
+
+    from warpcrowd.config import ConfigError, CrowdConfig
+
+    with pytest.raises(ConfigError, match="crowd.traffic_side"):
+        CrowdConfig(traffic_side="centre").validate()

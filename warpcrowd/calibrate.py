@@ -273,7 +273,7 @@ class PeriodicCorridor:
                 qd1 = wp.zeros_like(qd, requires_grad=rec)
                 wp.launch(kcrowd.update_goals, dim=(N, P), device=dev, inputs=[
                     q, self.first, self.active, self.flags, self.stream, lateral, direction,
-                    c.goal_reached_radius_m], outputs=[goal])
+                    c.goal_reached_radius_m, c.lane_side], outputs=[goal])
                 wp.launch(kcrowd.social_force_fit, dim=(N, P), device=dev, inputs=[
                     q, qd, self.first, self.active, self.flags, goal, v0, self.robot_body, self.box_pose,
                     self.box_half, fit, self.sf_params], outputs=[drive])

@@ -143,6 +143,9 @@ class CrowdConfig(_Validated):
     inattentive_fraction: float = 0.2     # pedestrians that ignore the robot (phones, facing away)
     bidirectional: bool = True            # two opposing streams along the hallway
     goal_reached_radius_m: float = 1.5    # walkers turn round this far before the end of their stream axis
+    # Which half of their stream walkers keep to: "right" (right-hand traffic, Moussaid et al. 2009) or "left"
+    # (the mirror image: the same crowd for a robot trained or tested where people keep left)
+    traffic_side: str = "right"
     max_drive_force_N: float = 400.0      # cap on the self-driven force of one person
 
     def validate(self):
@@ -169,6 +172,13 @@ class CrowdConfig(_Validated):
         _check("crowd.inattentive_fraction", self.inattentive_fraction, 0.0, 1.0)
         _check("crowd.goal_reached_radius_m", self.goal_reached_radius_m, 0.05, 5.0)
         _check("crowd.max_drive_force_N", self.max_drive_force_N, 0.0, 1e4, lo_open=True)
+        if self.traffic_side not in ("right", "left"):
+            raise ConfigError(f"crowd.traffic_side={self.traffic_side!r} is unknown; allowed 'right', 'left'")
+
+    @property
+    def lane_side(self) -> float:
+        """+1 for right-hand traffic, -1 for left-hand: the sign ``kernels.crowd.update_goals`` takes."""
+        return 1.0 if self.traffic_side == "right" else -1.0
 
 
 @dataclass

@@ -336,7 +336,7 @@ class CrowdWorld:
             pc.hip_height_m, pc.hip_offset_m, c.robot.radius_m + 0.6,
             c.crowd.standing_fraction, c.crowd.inattentive_fraction, c.crowd.desired_speed_mean_mps,
             c.crowd.desired_speed_std_mps, c.crowd.desired_speed_min_mps, c.crowd.desired_speed_max_mps,
-            int(c.crowd.bidirectional), int(c.physics.park_kinematic), self.perm_scratch,
+            int(c.crowd.bidirectional), c.crowd.lane_side, int(c.physics.park_kinematic), self.perm_scratch,
         ], outputs=[
             self.state_0.body_q, self.state_0.body_qd, self.model.body_flags, self.model.joint_enabled,
             self.model.joint_X_p, self.model.shape_transform,
@@ -376,7 +376,7 @@ class CrowdWorld:
         c = self.cfg.crowd
         wp.launch(kcrowd.update_goals, dim=(self.num_worlds, self.max_peds), device=self.device, inputs=[
             s.body_q, self.ped_first_body, self.ped_active, self.ped_flags, self.ped_stream, self.ped_lateral,
-            self.ped_direction, c.goal_reached_radius_m], outputs=[self.ped_goal])
+            self.ped_direction, c.goal_reached_radius_m, c.lane_side], outputs=[self.ped_goal])
         wp.launch(kcrowd.social_force, dim=(self.num_worlds, self.max_peds), device=self.device, inputs=[
             s.body_q, s.body_qd, self.ped_first_body, self.ped_active, self.ped_flags, self.ped_goal,
             self.ped_desired_speed, self.robot_body, self.box_pose, self.box_half, self.social_force_params],
