@@ -12,7 +12,8 @@ with g(x) = max(x, 0), the anisotropy w(phi) = lambda + (1 - lambda) (1 + cos ph
 until i and j touch if both keep their velocities (closing pairs only; k_T = 1.5 m^2/s^2, tau0 = 3 s as
 fitted by Karamouzas et al.). The anticipation term makes walkers step aside early for oncoming people
 instead of braking into them.
-Walkers keep to the right half of their stream axis (lanes, see ``update_goals``); without lanes and
+Walkers keep to the right half of their stream axis (lanes, see ``update_goals``; ``crowd.traffic_side``
+mirrors them to the left); without lanes and
 anticipation the circular force alone jams a bidirectional corridor from about 1 p/m^2 on.
 The force acts on the torso body through ``State.body_f``; legs follow through the soft hips, and bodies
 touch through the physics (Newton's contacts between people and walls; our compliant contact with the robot).
@@ -336,7 +337,8 @@ def update_goals(
     lane_side: float,                               # +1: keep right (right-hand traffic); -1: keep left
     ped_goal: wp.array2d(dtype=wp.vec2),
 ):
-    """Walkers keep to the right half of their stream (``lane_side`` = -1: the left half, mirrored throughout): their lane is their current lateral offset if that is
+    """Walkers keep to the right half of their stream (``lane_side`` = -1, ``crowd.traffic_side="left"``: the
+    left half, and "right" reads "left" throughout): their lane is their current lateral offset if that is
     on their right (at least ``LANE_MIN_OFFSET_M`` from the axis), else its mirror image; they head for a
     point ``LANE_LOOKAHEAD_M`` ahead on their lane (straight across first when on the wrong side), and turn
     round when they get within ``reached_radius`` of the end of the axis: a U-turn into the other lane, so

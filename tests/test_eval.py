@@ -391,7 +391,8 @@ def test_follow_reaches_the_goal_in_an_empty_hallway():
         assert r["time_to_goal_s"] == pytest.approx(r["astar_reference_m"] / 0.8 + 0.3, abs=1.0)
         assert r["shield_rate"] is None
         assert r["blind_motion_rate"] < 0.05             # the follower drives where its camera looks
-        assert abs(r["look_minus_motion_deg"]) < 5.0 and abs(r["motion_minus_path_deg"]) < 10.0   # ... and along the path
+        # ... and along the path
+        assert abs(r["look_minus_motion_deg"]) < 5.0 and abs(r["motion_minus_path_deg"]) < 10.0
 
 
 def test_shielded_follow_still_arrives_in_an_empty_hallway_and_reports_its_shield_rate():
