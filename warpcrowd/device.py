@@ -51,15 +51,7 @@ def machine_info(device: str | None = None) -> tuple[str, str]:
         except Exception:  # noqa: BLE001 - a missing nvidia-smi must not fail a run that is already done
             drv = "unknown"
         return torch.cuda.get_device_name(idx), drv
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    cpu = _cpuinfo_first_block().get("model name") or platform.processor() or platform.machine()
     return f"CPU: {cpu} ({os.cpu_count()} cores)", "n/a"
 
 
@@ -85,6 +77,14 @@ def cpu_id(cpuinfo: str = "/proc/cpuinfo") -> str:
     "AMD EPYC" for a Zen 3 with AVX2 and a Zen 5 with AVX-512 alike, and the two give other results."""
     import platform
 
+    fields = _cpuinfo_first_block(cpuinfo)
+    if "vendor_id" not in fields:
+        return platform.machine()
+    return f"{fields['vendor_id']} family {fields.get('cpu family', '?')} model {fields.get('model', '?')}"
+
+
+def _cpuinfo_first_block(cpuinfo: str = "/proc/cpuinfo") -> dict:
+    """The first processor's "key: value" lines of /proc/cpuinfo (empty where there is none)."""
     fields = {}
     try:
         with open(cpuinfo) as f:
@@ -95,6 +95,4 @@ def cpu_id(cpuinfo: str = "/proc/cpuinfo") -> str:
                 fields[key.strip()] = value.strip()
     except OSError:
         pass
-    if "vendor_id" not in fields:
-        return platform.machine()
-    return f"{fields['vendor_id']} family {fields.get('cpu family', '?')} model {fields.get('model', '?')}"
+    return fields

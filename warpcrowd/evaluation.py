@@ -287,13 +287,18 @@ def _wrap_rad(a: np.ndarray) -> np.ndarray:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+LOOK_ANGLES = ("look_minus_motion", "look_minus_path", "motion_minus_path")   # look_angles_deg's keys
+
+
 def path_tangent_rad(xy: np.ndarray, path_xy: np.ndarray) -> np.ndarray:
     """(T,) direction [rad] of the path polyline ``path_xy`` (P, 2) at the point of it nearest each robot
-    position ``xy`` (T, 2): the way the A* path runs where the robot is."""
+    position ``xy`` (T, 2): the way the A* path runs where the robot is (after the trial, on the host)."""
     p = np.asarray(path_xy, np.float64).reshape(-1, 2)
     x = np.asarray(xy, np.float64).reshape(-1, 2)
     if len(p) < 2:
         return np.zeros(len(x))
+    # Not scenes_usd.layout.project_to_polyline + point_at_arclength: at a vertex those give the next segment's
+    # direction, and this the nearest segment's (first of equals), for all T positions at once.
     a, d = p[:-1], np.diff(p, axis=0)                                         # segments (S, 2)
     dd = np.maximum((d * d).sum(1), 1e-12)
     t = np.clip(((x[:, None, :] - a[None]) * d[None]).sum(-1) / dd, 0.0, 1.0)   # (T, S)
@@ -311,7 +316,7 @@ def look_angles_deg(vel_xy_world: np.ndarray, yaw_rad: np.ndarray, path_dir_rad:
     v = np.asarray(vel_xy_world, np.float64).reshape(-1, 2)
     moving = np.linalg.norm(v, axis=1) > min_speed_mps
     if not moving.any():
-        return {"look_minus_motion": None, "look_minus_path": None, "motion_minus_path": None}
+        return dict.fromkeys(LOOK_ANGLES)
     look = np.asarray(yaw_rad, np.float64).reshape(-1) + rig.yaw_offsets_rad[0]
     motion = np.arctan2(v[:, 1], v[:, 0])
     path = np.asarray(path_dir_rad, np.float64).reshape(-1)
@@ -784,7 +789,7 @@ class _EvalContext:
 
     def _look_angles(self, spec: TrialSpec, h: dict, i: int, e: int) -> dict:
         if e < 1:
-            return {"look_minus_motion": None, "look_minus_path": None, "motion_minus_path": None}
+            return dict.fromkeys(LOOK_ANGLES)
         ep = self.env.episodes
         path = ep.path_xy[spec.layout, spec.episode, :int(ep.path_len[spec.layout, spec.episode])]
         pose = h["pose_h"][1: e + 1, i]
@@ -926,7 +931,7 @@ def summarize(records: Sequence[dict]) -> dict:
         "shield_rate_mean": _mean([r.get("shield_rate") for r in records]),
         "blind_motion_rate_mean": _mean([r.get("blind_motion_rate") for r in records]),
         **{f"{k}_median_deg": _median([r.get(f"{k}_deg") for r in records])
-           for k in ("look_minus_motion", "look_minus_path", "motion_minus_path")},
+           for k in LOOK_ANGLES},
         "path_length_ratio_mean": _mean([r["path_length_ratio"] for r in reached]),
         "min_distance_mean_m": _mean([r["min_distance_m"] for r in records]),
         "intrusion_time_mean_s": _mean([r["intrusion_time_s"] for r in records]),
