@@ -13,7 +13,7 @@ until i and j touch if both keep their velocities (closing pairs only; k_T = 1.5
 fitted by Karamouzas et al.). The anticipation term makes walkers step aside early for oncoming people
 instead of braking into them.
 Walkers keep to the right half of their stream axis (lanes, see ``update_goals``; ``crowd.traffic_side``
-mirrors them to the left); without lanes and
+mirrors them to the left, or draws the side per episode); without lanes and
 anticipation the circular force alone jams a bidirectional corridor from about 1 p/m^2 on.
 The force acts on the torso body through ``State.body_f``; legs follow through the soft hips, and bodies
 touch through the physics (Newton's contacts between people and walls; our compliant contact with the robot).
@@ -334,11 +334,11 @@ def update_goals(
     ped_lateral: wp.array2d(dtype=float),           # out: the walker's lane, lateral offset from the axis [m]
     ped_direction: wp.array2d(dtype=wp.int32),      # +1: toward (x1, y1); -1: toward (x0, y0)
     reached_radius: float,
-    lane_side: float,                               # +1: keep right (right-hand traffic); -1: keep left
+    world_lane_side: wp.array(dtype=float),         # per world: +1 keep right (right-hand traffic); -1 keep left
     ped_goal: wp.array2d(dtype=wp.vec2),
 ):
-    """Walkers keep to the right half of their stream (``lane_side`` = -1, ``crowd.traffic_side="left"``: the
-    left half, and "right" reads "left" throughout): their lane is their current lateral offset if that is
+    """Walkers keep to the right half of their stream (a world whose lane side is -1, drawn at its reset from
+    ``crowd.traffic_side``: the left half, and "right" reads "left" throughout): their lane is their current lateral offset if that is
     on their right (at least ``LANE_MIN_OFFSET_M`` from the axis), else its mirror image; they head for a
     point ``LANE_LOOKAHEAD_M`` ahead on their lane (straight across first when on the wrong side), and turn
     round when they get within ``reached_radius`` of the end of the axis: a U-turn into the other lane, so
@@ -364,7 +364,7 @@ def update_goals(
         d = -d
         ped_direction[w, i] = d
     # the right of a walker heading +t is -nrm: its lane has the sign of -d (of +d when keeping left)
-    lane = -float(d) * lane_side * wp.max(wp.abs(lateral), LANE_MIN_OFFSET_M)
+    lane = -float(d) * world_lane_side[w] * wp.max(wp.abs(lateral), LANE_MIN_OFFSET_M)
     ped_lateral[w, i] = lane
     ahead = wp.clamp(s + float(d) * LANE_LOOKAHEAD_M, 0.0, length)
     if lateral * lane < 0.0:

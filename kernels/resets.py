@@ -75,7 +75,7 @@ def reset_worlds(
     speed_min: float,
     speed_max: float,
     bidirectional: int,
-    lane_side: float,                                # +1 right-hand traffic, -1 left-hand (crowd.traffic_side)
+    left_traffic_prob: float,                        # chance the world's crowd keeps left (crowd.traffic_side)
     park_kinematic: int,                             # 0: parked slots stay DYNAMIC, joints on (solved)
     # scratch
     perm: wp.array2d(dtype=wp.int32),                # (N, C)
@@ -102,6 +102,7 @@ def reset_worlds(
     ped_stream: wp.array2d(dtype=wp.vec4),
     ped_lateral: wp.array2d(dtype=float),
     ped_direction: wp.array2d(dtype=wp.int32),
+    world_lane_side: wp.array(dtype=float),          # +1 right-hand traffic, -1 left-hand
     spawn_clamped: wp.array(dtype=wp.int32),         # (1,) worlds that got fewer people than asked
     robot_contact_force: wp.array(dtype=wp.vec2),    # the drive's sensed contact force: cleared
 ):
@@ -123,6 +124,12 @@ def reset_worlds(
     world_episode[w] = ep
     rho = density_lo[w] + (density_hi[w] - density_lo[w]) * wp.randf(rng)
     world_density[w] = rho
+    # the traffic side from a stream of its own: "right" and "left" leave the draws above and below as they were
+    rng_side = wp.rand_init(seed + 7919, world_rng_key(w, cnt, forced_rng_key[w]))
+    lane_side = float(1.0)
+    if wp.randf(rng_side) < left_traffic_prob:
+        lane_side = -1.0
+    world_lane_side[w] = lane_side
 
     # static geometry
     for b in range(box_pose.shape[1]):

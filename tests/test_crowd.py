@@ -53,16 +53,26 @@ def test_mean_walking_speed_follows_weidmann_fundamental_diagram():
 
 
 def test_walkers_keep_to_the_side_that_crowd_traffic_side_names():
-    """Right-hand traffic (the default): walkers heading +x walk at y < 0 and those heading -x at y > 0, from the
-    reset on and after 4 s of walking; with ``crowd.traffic_side="left"`` the same crowd mirrored (y > 0 for +x)."""
+    """Right-hand traffic (the default): in every world walkers heading +x walk at y < 0 and those heading -x at
+    y > 0, from the reset on and after 4 s of walking; with ``crowd.traffic_side="left"`` the same crowd mirrored
+    (y > 0 for +x); with ``"random"`` each world keeps to the side it drew (``World.world_lane_side``), both
+    sides among six worlds. The side is drawn from a stream of its own: the crowd's placement, speeds and the
+    densities are the same bit for bit whatever the side (so "right" reproduces the tables made before)."""
     lay = F.corridor_layout(4.0, 12.0)
-    mean_y = {}
-    for side in ("right", "left"):
-        cfg = F.make_config(2, crowd=dict(max_pedestrians=24, density_ppm2=0.5, standing_fraction=0.0,
-                                          robot_repulsion_strength_N=0.0, traffic_side=side), seed=3)
+    n_worlds = 6
+    spawn = {}
+    for side in ("right", "left", "random"):
+        cfg = F.make_config(n_worlds, crowd=dict(max_pedestrians=24, density_ppm2=0.5, standing_fraction=0.0,
+                                                 robot_repulsion_strength_N=0.0, traffic_side=side), seed=3)
         ep = F.straight_episodes(1, start_xy=(0.0, 8.0), goal_xy=(1.0, 8.0))    # the robot outside the corridor
-        world = F.make_world(cfg, [lay], ep, forced_layouts=[0, 0])
+        world = F.make_world(cfg, [lay], ep, forced_layouts=[0] * n_worlds)
         world.reset_all()
+        lane = world.world_lane_side.numpy()
+        expected = {"right": np.ones(n_worlds), "left": -np.ones(n_worlds)}.get(side)
+        if expected is not None:
+            np.testing.assert_array_equal(lane, expected)
+        else:
+            assert set(lane.tolist()) == {-1.0, 1.0}, lane
         act = F.actions_for_speed(world, 0.0)
         pf, active = world.ped_first_body.numpy(), world.ped_active.numpy().astype(bool)
         for phase in ("reset", "walked"):
@@ -70,19 +80,23 @@ def test_walkers_keep_to_the_side_that_crowd_traffic_side_names():
                 for _ in range(40):
                     world.step(act)
             q, qd = F.body_arrays(world)
-            b = pf[active]
-            inside = np.abs(q[b, 0]) < 4.0                          # away from the turning zones at the ends
             if phase == "reset":
-                heading = np.where(world.ped_direction.numpy()[active] > 0, 1.0, -1.0)[inside]
-            else:
-                heading = np.sign(qd[b, 0])[inside]
-            y = q[b, 1][inside]
-            mean_y[side, phase] = (y[heading > 0].mean(), y[heading < 0].mean())
-    for phase in ("reset", "walked"):
-        plus_x, minus_x = mean_y["right", phase]
-        assert plus_x < -0.3 and minus_x > 0.3, (phase, mean_y["right", phase])
-        plus_x, minus_x = mean_y["left", phase]
-        assert plus_x > 0.3 and minus_x < -0.3, (phase, mean_y["left", phase])
+                spawn[side] = (active, q[pf[active], :2], world.ped_desired_speed.numpy()[active],
+                               world.world_density.numpy())
+            for w in range(n_worlds):
+                b = pf[w][active[w]]
+                inside = np.abs(q[b, 0]) < 4.0                          # away from the turning zones at the ends
+                if phase == "reset":
+                    heading = np.where(world.ped_direction.numpy()[w][active[w]] > 0, 1.0, -1.0)[inside]
+                else:
+                    heading = np.sign(qd[b, 0])[inside]
+                y = q[b, 1][inside]
+                # the right of a walker heading +x is -y: keeping right (lane +1) puts +x walkers at y < 0
+                plus_x, minus_x = lane[w] * y[heading > 0].mean(), lane[w] * y[heading < 0].mean()
+                assert plus_x < -0.3 and minus_x > 0.3, (side, phase, w, lane[w], plus_x, minus_x)
+    for side in ("left", "random"):
+        for a, b in zip(spawn["right"], spawn[side]):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_traffic_side_is_checked():
@@ -90,5 +104,6 @@ def test_traffic_side_is_checked():
 
     from warpcrowd.config import ConfigError, CrowdConfig
 
-    with pytest.raises(ConfigError, match="crowd.traffic_side"):
+    with pytest.raises(ConfigError, match="crowd.traffic_side='centre' is unknown; allowed 'right', 'left', 'random'"):
         CrowdConfig(traffic_side="centre").validate()
+    assert [CrowdConfig(traffic_side=s).left_traffic_prob for s in ("right", "left", "random")] == [0.0, 1.0, 0.5]

@@ -373,6 +373,8 @@ def test_baseline_parameters_are_checked(small_env):
                       (("dwa", ["wings=2"]), "no such parameter"), (("dwa", ["margin_m=wide"]), "not JSON")):
         with pytest.raises(ConfigError, match=msg):
             evaluate.parse_baseline_params(*args)
+    with pytest.raises(ConfigError, match="--mirror needs --checkpoint"):
+        evaluate.main(["--baseline", "follow", "--mirror", "--trials", "9"])
 
 
 # ------------------------------------------------------------------------------------------ 5. follow

@@ -59,6 +59,9 @@ def parse(argv=None):
     p.add_argument("--example_trial", type=int, default=None,
                    help="trial whose trajectories go into the JSON and the trajectory plot "
                         "(default: the first trial at 1.0 p/m^2)")
+    p.add_argument("--mirror", action="store_true",
+                   help="run the controller's mirror image (warpcrowd.mirror): weights that learned a right-hand "
+                        "crowd, for one that keeps left (--set crowd.traffic_side=left)")
     p.add_argument("--no_progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
@@ -168,6 +171,9 @@ def main(argv=None):
     if args.checkpoint is not None and not os.path.isfile(args.checkpoint):
         raise ConfigError(f"--checkpoint {args.checkpoint!r}: no such file")
     bparams = parse_baseline_params(args.baseline, args.baseline_param)
+    if args.mirror and args.baseline is not None:
+        raise ConfigError("--mirror needs --checkpoint: the baselines read the world's state, not only the "
+                          "observations, so their mirror image is not defined")
     trained = _checkpoint_cfg(args.checkpoint) if args.checkpoint else None
     base = protocol_base(trained)
     if args.num_envs is None:
@@ -208,6 +214,11 @@ def main(argv=None):
             raise ConfigError(f"--baseline_param: {e}") from None
         method = f"baseline:{args.baseline}" + (
             "(" + ", ".join(f"{k}={v}" for k, v in sorted(bparams.items())) + ")" if bparams else "")
+    if args.mirror:
+        from warpcrowd.mirror import mirrored
+
+        policy = mirrored(policy)
+        method += "+mirror"
     example = args.example_trial
     if example is None:
         example = next((s.trial for s in specs if abs(s.density_ppm2 - 1.0) < 1e-9), specs[0].trial)

@@ -196,6 +196,9 @@ class PeriodicCorridor:
         self.active = A(active, wp.int32)
         self.flags = A(np.full((N, S), int(kcrowd.FLAG_INATTENTIVE), np.int32), wp.int32)
         self.direction = A(direction, wp.int32)
+        # right-hand lanes, as spawned above, whatever crowd.traffic_side says: the mirror image of this corridor
+        # is the left-hand one, with the same speeds, so the fit does not depend on the side
+        self.lane_side = wp.ones(N, dtype=float, device=dev)
         self.robot_body = A((np.arange(N) * nb + S).astype(np.int32), wp.int32)
         axis = np.tile(np.array([-1.0e3, 0.0, 1.0e3, 0.0], np.float32), (N, S, 1))   # no turning round
         self.stream = A(axis, wp.vec4)
@@ -273,7 +276,7 @@ class PeriodicCorridor:
                 qd1 = wp.zeros_like(qd, requires_grad=rec)
                 wp.launch(kcrowd.update_goals, dim=(N, P), device=dev, inputs=[
                     q, self.first, self.active, self.flags, self.stream, lateral, direction,
-                    c.goal_reached_radius_m, c.lane_side], outputs=[goal])
+                    c.goal_reached_radius_m, self.lane_side], outputs=[goal])
                 wp.launch(kcrowd.social_force_fit, dim=(N, P), device=dev, inputs=[
                     q, qd, self.first, self.active, self.flags, goal, v0, self.robot_body, self.box_pose,
                     self.box_half, fit, self.sf_params], outputs=[drive])

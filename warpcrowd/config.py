@@ -117,6 +117,10 @@ class PedestrianBodyConfig(_Validated):
         _check("pedestrian.hip_limit_rad", self.hip_limit_rad, 0.05, 1.5)
 
 
+# crowd.traffic_side -> the chance an episode's walkers keep left
+TRAFFIC_SIDES = {"right": 0.0, "left": 1.0, "random": 0.5}
+
+
 @dataclass
 class CrowdConfig(_Validated):
     """Social force crowd (Helbing & Molnar 1995; body terms of Helbing, Farkas & Vicsek 2000)."""
@@ -143,8 +147,9 @@ class CrowdConfig(_Validated):
     inattentive_fraction: float = 0.2     # pedestrians that ignore the robot (phones, facing away)
     bidirectional: bool = True            # two opposing streams along the hallway
     goal_reached_radius_m: float = 1.5    # walkers turn round this far before the end of their stream axis
-    # Which half of their stream walkers keep to: "right" (right-hand traffic, Moussaid et al. 2009) or "left"
-    # (the mirror image: the same crowd for a robot trained or tested where people keep left)
+    # Which half of their stream walkers keep to: "right" (right-hand traffic, Moussaid et al. 2009), "left"
+    # (the mirror image: the same crowd for a robot trained or tested where people keep left) or "random" (each
+    # episode draws one of the two, evenly: a domain randomisation, so a policy cannot count on one side)
     traffic_side: str = "right"
     max_drive_force_N: float = 400.0      # cap on the self-driven force of one person
 
@@ -172,13 +177,15 @@ class CrowdConfig(_Validated):
         _check("crowd.inattentive_fraction", self.inattentive_fraction, 0.0, 1.0)
         _check("crowd.goal_reached_radius_m", self.goal_reached_radius_m, 0.05, 5.0)
         _check("crowd.max_drive_force_N", self.max_drive_force_N, 0.0, 1e4, lo_open=True)
-        if self.traffic_side not in ("right", "left"):
-            raise ConfigError(f"crowd.traffic_side={self.traffic_side!r} is unknown; allowed 'right', 'left'")
+        if self.traffic_side not in TRAFFIC_SIDES:
+            raise ConfigError(f"crowd.traffic_side={self.traffic_side!r} is unknown; allowed "
+                              + ", ".join(repr(k) for k in TRAFFIC_SIDES))
 
     @property
-    def lane_side(self) -> float:
-        """+1 for right-hand traffic, -1 for left-hand: the sign ``kernels.crowd.update_goals`` takes."""
-        return 1.0 if self.traffic_side == "right" else -1.0
+    def left_traffic_prob(self) -> float:
+        """The chance that an episode's crowd keeps left: what ``kernels.resets.reset_worlds`` draws each world's
+        lane side (+1 right, -1 left; ``World.world_lane_side``) with."""
+        return TRAFFIC_SIDES[self.traffic_side]
 
 
 @dataclass

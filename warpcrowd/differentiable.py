@@ -167,7 +167,7 @@ class ContactHorizon:
         w, c = self.world, self.world.cfg.crowd
         wp.launch(kcrowd.update_goals, dim=(w.num_worlds, w.max_peds), device=w.device, inputs=[
             s.body_q, w.ped_first_body, w.ped_active, w.ped_flags, w.ped_stream, lateral, direction,
-            c.goal_reached_radius_m, c.lane_side], outputs=[goal])
+            c.goal_reached_radius_m, w.world_lane_side], outputs=[goal])
         wp.launch(kcrowd.social_force, dim=(w.num_worlds, w.max_peds), device=w.device, inputs=[
             s.body_q, s.body_qd, w.ped_first_body, w.ped_active, w.ped_flags, goal, w.ped_desired_speed,
             w.robot_body, w.box_pose, w.box_half, w.social_force_params], outputs=[drive])

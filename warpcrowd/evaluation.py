@@ -609,6 +609,7 @@ class _EvalContext:
         rows = self.geom_path.rows().clone()
         active = wp.to_torch(w.ped_active).bool().clone()
         num_peds = _as_numpy(wp.to_torch(w.world_num_peds)).copy()
+        lane_side = _as_numpy(wp.to_torch(w.world_lane_side)).copy()
         q0 = wp.to_torch(w.state_0.body_q).clone()
         f32 = dict(device=dev, dtype=torch.float32)
         # histories (rows 0..T; row s = after step s; row 0 = after the reset)
@@ -713,7 +714,7 @@ class _EvalContext:
             acc_maxsim=acc_maxsim, acc_region=acc_region, acc_min=acc_min, acc_intr=acc_intr,
             acc_freeze=acc_freeze, acc_shield=acc_shield, violated=violated, blowup=blowup, reached=reached,
             viol_step=viol_step, viol_ped=viol_ped, viol_region=viol_region, viol_flags=viol_flags, cap_hist=cap_hist).items()}
-        recs = [self._record(spec, i, host, num_peds[i]) for i, spec in enumerate(wave)]
+        recs = [self._record(spec, i, host, num_peds[i], lane_side[i]) for i, spec in enumerate(wave)]
         example = None
         if ex_slot is not None:
             example = self._example(wave[ex_slot], ex_slot, host, _as_numpy(ex_ped), _as_numpy(active[ex_slot]),
@@ -721,7 +722,7 @@ class _EvalContext:
         return recs, example
 
     # ---------------------------------------------------------------- host-side per-trial metrics
-    def _record(self, spec: TrialSpec, i: int, h: dict, num_peds: int) -> dict:
+    def _record(self, spec: TrialSpec, i: int, h: dict, num_peds: int, lane_side: float) -> dict:
         env, dt = self.env, self.dt
         e = int(h["end_step"][i])
         xy = h["pose_h"][: e + 1, i, :2].astype(np.float64)
@@ -748,6 +749,7 @@ class _EvalContext:
             "seed": int(self.cfg.seed), "layout": spec.layout, "layout_name": env.layouts[spec.layout].name,
             "episode": spec.episode, "rng_key": spec.rng_key,
             "num_pedestrians": int(num_peds), "density_effective_ppm2": float(num_peds) / free_area,
+            "traffic_side": "right" if lane_side > 0 else "left",
             "success": success, "reached_goal": reached,
             "time_to_goal_s": e * dt if reached else None,
             "episode_time_s": e * dt, "timeout": (not reached) and (not violated) and (not blow),

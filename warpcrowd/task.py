@@ -43,6 +43,7 @@ from warpcrowd.shield import SeparationShield
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M, CrowdWorld
 
 NUM_NEAREST = 8
+FAR_PERSON_M = 10.0          # "privileged" slots with no person (fewer than NUM_NEAREST): at (x, y) = (10, 10) m
 LOG_KEYS = ("success", "violation", "goal_reached", "timeout", "peak_force_N", "time_to_goal_s",
             "time_in_contact_s", "impulse_Ns", "density_ppm2", "density_effective_ppm2", "episode_return")
 
@@ -390,7 +391,7 @@ class WarpCrowdEnv(VecEnv):
         nrel = to_robot(rel.gather(1, ni[..., None].expand(-1, -1, 2)))
         nvel = to_robot(pv.gather(1, ni[..., None].expand(-1, -1, 2)))
         far = (nd > 50.0)[..., None]
-        nrel = torch.where(far, torch.full_like(nrel, 10.0), nrel)
+        nrel = torch.where(far, torch.full_like(nrel, FAR_PERSON_M), nrel)
         nvel = torch.where(far, torch.zeros_like(nvel), nvel)
         priv = torch.cat([nrel, nvel], -1).reshape(N, -1)
         if k < NUM_NEAREST:

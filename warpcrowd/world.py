@@ -219,6 +219,7 @@ class CrowdWorld:
         self.ped_direction, self.ped_drive = z((N, P), wp.int32), z((N, P), wp.spatial_vector)
         self.world_layout, self.world_episode = z(N, wp.int32), z(N, wp.int32)
         self.world_density, self.world_num_peds = z(N, float), z(N, wp.int32)
+        self.world_lane_side = wp.ones(N, dtype=float, device=dev)      # +1 right-hand traffic, -1 left (per episode)
         self.reset_count = z(N, wp.int32)
         self.forced_layout = wp.full(N, -1, dtype=wp.int32, device=dev)
         self.forced_episode = wp.full(N, -1, dtype=wp.int32, device=dev)
@@ -336,14 +337,15 @@ class CrowdWorld:
             pc.hip_height_m, pc.hip_offset_m, c.robot.radius_m + 0.6,
             c.crowd.standing_fraction, c.crowd.inattentive_fraction, c.crowd.desired_speed_mean_mps,
             c.crowd.desired_speed_std_mps, c.crowd.desired_speed_min_mps, c.crowd.desired_speed_max_mps,
-            int(c.crowd.bidirectional), c.crowd.lane_side, int(c.physics.park_kinematic), self.perm_scratch,
+            int(c.crowd.bidirectional), c.crowd.left_traffic_prob, int(c.physics.park_kinematic), self.perm_scratch,
         ], outputs=[
             self.state_0.body_q, self.state_0.body_qd, self.model.body_flags, self.model.joint_enabled,
             self.model.joint_X_p, self.model.shape_transform,
             self.model.shape_scale, self.model.shape_collision_radius,
             self.world_layout, self.world_episode, self.world_density, self.world_num_peds,
             self.box_pose, self.box_half, self.ped_active, self.ped_flags, self.ped_goal, self.ped_desired_speed,
-            self.ped_stream, self.ped_lateral, self.ped_direction, self.spawn_clamped, self.robot_contact_force_N,
+            self.ped_stream, self.ped_lateral, self.ped_direction, self.world_lane_side, self.spawn_clamped,
+            self.robot_contact_force_N,
         ])
         wp.copy(self.state_1.body_q, self.state_0.body_q)
         wp.copy(self.state_1.body_qd, self.state_0.body_qd)
@@ -376,7 +378,7 @@ class CrowdWorld:
         c = self.cfg.crowd
         wp.launch(kcrowd.update_goals, dim=(self.num_worlds, self.max_peds), device=self.device, inputs=[
             s.body_q, self.ped_first_body, self.ped_active, self.ped_flags, self.ped_stream, self.ped_lateral,
-            self.ped_direction, c.goal_reached_radius_m, c.lane_side], outputs=[self.ped_goal])
+            self.ped_direction, c.goal_reached_radius_m, self.world_lane_side], outputs=[self.ped_goal])
         wp.launch(kcrowd.social_force, dim=(self.num_worlds, self.max_peds), device=self.device, inputs=[
             s.body_q, s.body_qd, self.ped_first_body, self.ped_active, self.ped_flags, self.ped_goal,
             self.ped_desired_speed, self.robot_body, self.box_pose, self.box_half, self.social_force_params],

@@ -1,0 +1,125 @@
+"""The mirrored policy (warpcrowd.mirror) against the mirror image of a rollout (CPU).
+
+Two worlds in one symmetric corridor: world 1 is world 0 reflected in the corridor's axis (robot and standing
+people at y -> -y, yaw -> -yaw). The shipped weights drive world 0 and their mirror image world 1; if the maps
+of every observation group and of the actions are right, and the cameras are symmetric, the two robots trace
+mirrored paths. The unmirrored weights in world 1 are the contrast: they do not."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+import warp as wp
+
+wp.config.log_level = wp.LOG_WARNING
+
+import physics_fixtures as F  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+
+from warpcrowd.config import CameraConfig, CrowdConfig, SceneConfig, WarpCrowdConfig  # noqa: E402
+from warpcrowd.mirror import mirror_actions, mirror_observations, mirrored  # noqa: E402
+from warpcrowd.task import FAR_PERSON_M  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHIPPED = os.path.join(ROOT, "checkpoints", "h200_5m_paper", "model_49.pt")
+STEPS = 8
+PEOPLE = [((-1.9, 0.9), 0.5), ((-0.3, -0.5), 2.0), ((-0.9, 1.3), -1.0)]     # (x, y), yaw of standing people
+
+
+def _mirror_env(monkeypatch):
+    from warpcrowd import task
+    from warpcrowd.task import WarpCrowdEnv
+
+    # the path on the corridor's axis (the planner's starts are jittered sideways: not their own mirror image)
+    monkeypatch.setattr(task, "build_episode_table",
+                        lambda layouts, **kw: F.straight_episodes(len(layouts), start_xy=(-3.0, 0.0), goal_xy=(4.0, 0.0)))
+
+    cfg = WarpCrowdConfig(num_envs=2, device="cpu", seed=0, scene=SceneConfig(max_boxes=4),
+                          crowd=CrowdConfig(max_pedestrians=4, density_ppm2=0.0),
+                          camera=CameraConfig(noise_std_m_per_m2=0.0, dropout_prob=0.0))
+    env = WarpCrowdEnv(cfg, layouts=[F.corridor_layout(3.0, 14.0)])
+    w = env.world
+    for k, sign in enumerate((1.0, -1.0)):
+        F.place_robot(w, k, (-3.0, 0.25 * sign), yaw=0.3 * sign)
+        for p, ((x, y), yaw) in enumerate(PEOPLE):
+            F.place_pedestrian(w, k, p, (x, y * sign), yaw=yaw * sign)
+    stop = torch.tensor([[-1.0, 0.0, 0.0]] * 2)                     # stand still: its own mirror image
+    obs = None
+    for _ in range(cfg.camera.history + 1):                       # the depth history: frames of this scene
+        obs, _, _, _ = env.step(stop)
+    return env, obs
+
+
+def _rollout(env, obs, policy_0, policy_1, steps):
+    poses = []
+    for _ in range(steps):
+        a = torch.cat([policy_0(obs)[:1], policy_1(obs)[1:]])
+        obs, _, dones, _ = env.step(a)
+        assert not bool(dones.any()), "an episode ended mid-test"
+        poses.append(env.robot_pose()[0].clone())
+    return torch.stack(poses)                                     # (T, 2, 3): x, y, yaw
+
+
+@pytest.mark.skipif(not os.path.isfile(SHIPPED), reason="the shipped checkpoint is not in this checkout")
+def test_the_mirrored_policy_drives_the_mirror_image_of_the_rollout(monkeypatch):
+    """8 control steps (0.8 s, two depth histories' worth of new frames). Over longer horizons a pixel on a
+    person's silhouette flips between hit and miss on a 1e-7 m difference (rounding, first at step 9 here), and
+    the two rollouts part as any two chaotic ones do; up to then they agree to float rounding."""
+    from warpcrowd.evaluation import load_policy
+
+    env, obs = _mirror_env(monkeypatch)
+    q = env.robot_pose()[0]
+    flip = torch.tensor([1.0, -1.0, -1.0])
+    assert torch.allclose(q[1], q[0] * flip, atol=1e-4), q
+    m = mirror_observations(obs)                                  # world 1 sees what world 0 sees, mirrored
+    for k in obs.keys():
+        assert torch.allclose(m[k][0], obs[k][1], atol=1e-4), (k, float((m[k][0] - obs[k][1]).abs().max()))
+    pi = load_policy(SHIPPED, env)
+    poses = _rollout(env, obs, pi, mirrored(pi), steps=STEPS)
+    moved = float(torch.linalg.norm(poses[-1, 0, :2] - q[0, :2]))
+    err = float((poses[:, 1] - poses[:, 0] * flip).abs().max())
+    print(f"mirrored: max |error| of x, y [m], yaw [rad] {err:.2e}; moved {moved:.2f} m")
+    assert moved > 0.1, moved                                     # it drove, among the people
+    assert err < 1e-4, err
+
+    env, obs = _mirror_env(monkeypatch)                           # the contrast: the same weights unmirrored
+    poses = _rollout(env, obs, pi, pi, steps=STEPS)
+    err = float((poses[:, 1] - poses[:, 0] * flip).abs().max())
+    print(f"unmirrored: max |error| {err:.2e}")
+    assert err > 1e-2, err
+
+
+def test_the_maps_are_involutions_and_match_the_layout():
+    """Mirroring twice gives the observation back, every documented component gets its sign, and a group the
+    module does not know is refused."""
+    g = torch.Generator().manual_seed(0)
+    obs = TensorDict({
+        "depth": torch.rand(2, 3, 4, 5, generator=g), "state": torch.randn(2, 9, generator=g),
+        "waypoints": torch.randn(2, 8, generator=g), "contact": torch.randn(2, 6, generator=g),
+        "privileged": torch.randn(2, 34, generator=g), "aux_targets": torch.rand(2, 3, generator=g),
+    }, batch_size=[2])
+    m = mirror_observations(obs)
+    twice = mirror_observations(m)
+    for k in obs.keys():
+        assert torch.equal(twice[k], obs[k]), k
+    assert torch.equal(m["depth"][..., 0], obs["depth"][..., -1])
+    assert torch.equal(m["state"][:, [1, 2, 4, 5, 8]], -obs["state"][:, [1, 2, 4, 5, 8]])
+    assert torch.equal(m["state"][:, [0, 3, 6, 7]], obs["state"][:, [0, 3, 6, 7]])
+    assert torch.equal(m["waypoints"][:, 1::2], -obs["waypoints"][:, 1::2])
+    assert torch.equal(m["contact"][:, 2], -obs["contact"][:, 2])
+    assert torch.equal(m["privileged"][:, 1:32:4], -obs["privileged"][:, 1:32:4])
+    assert torch.equal(m["privileged"][:, 3:32:4], -obs["privileged"][:, 3:32:4])
+    assert torch.equal(m["privileged"][:, 32:], obs["privileged"][:, 32:])
+    empty = obs["privileged"].clone()
+    empty[:, 28:30] = FAR_PERSON_M                                  # the 8th slot: no one
+    assert torch.equal(mirror_observations(TensorDict({"privileged": empty}, batch_size=[2]))["privileged"][:, 28:32],
+                       empty[:, 28:32])
+    assert torch.equal(m["aux_targets"][:, [1, 0, 2]], obs["aux_targets"])
+    a = torch.tensor([[0.5, 0.25, -0.75]])
+    assert torch.equal(mirror_actions(a), torch.tensor([[0.5, -0.25, 0.75]]))
+    with pytest.raises(ValueError, match="'extra'"):
+        mirror_observations(TensorDict({"extra": torch.zeros(2, 1)}, batch_size=[2]))
+    with pytest.raises(ValueError, match="width 8; expected 9"):
+        mirror_observations(TensorDict({"state": torch.zeros(2, 8)}, batch_size=[2]))

@@ -1,0 +1,84 @@
+"""The mirror image of a controller: the same weights for a crowd that keeps to the other side.
+
+Reflecting the world in the robot's own x-z plane (y -> -y in the robot frame) maps right-hand traffic onto
+left-hand traffic. Everything the robot senses and commands has a mirror image that is again a valid
+observation or action, so for any policy ``pi`` the mirrored policy
+
+    pi_m(o) = M_a(pi(M_o(o)))
+
+acts in the mirrored world exactly as ``pi`` acts in the original (``tests/test_mirror.py`` checks it on a
+rollout: a world and its mirror image, ``pi`` in one and ``pi_m`` in the other, give mirrored trajectories). A
+robot whose weights learned a right-hand crowd, deployed where people keep left, can run ``pi_m``
+(``train/eval.py --mirror``).
+
+The maps follow the observation groups of ``warpcrowd.task`` (its module docstring has the layout):
+  depth       every camera image flipped left-right (the cameras sit on the robot's x axis, principal point
+              at the image centre: column j and W-1-j look at mirrored bearings)
+  state       lateral velocity, yaw rate, the two angle actions and the goal direction's sine change sign
+  waypoints   every y changes sign
+  contact     the force direction's y changes sign
+  privileged  every nearest person's y and lateral velocity change sign (empty slots, at FAR_PERSON_M, stay)
+  aux_targets wall left and wall right swap places
+  actions     a0 (speed) stays; a1 (motion direction, a fraction of pi from the heading) and a2 (camera
+              heading offset) change sign (a1 = +1 and -1 are both straight back)
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from tensordict import TensorDict
+
+from warpcrowd.task import FAR_PERSON_M
+
+ACTION_SIGNS = (1.0, -1.0, -1.0)
+# robot-frame velocity (x, y), yaw rate, previous actions (3), goal distance, goal direction (cos, sin)
+STATE_SIGNS = (1.0, -1.0, -1.0, *ACTION_SIGNS, 1.0, 1.0, -1.0)
+# peak force ratio, its direction (x, y), people in contact, impulse, wall force ratio
+CONTACT_SIGNS = (1.0, 1.0, -1.0, 1.0, 1.0, 1.0)
+PERSON_SIGNS = (1.0, -1.0, 1.0, -1.0)          # a nearest person in "privileged": x, y, vx, vy
+AUX_ORDER = (1, 0, 2)                          # (wall left, wall right, nearest human) -> right, left, human
+
+
+def _signed(x: torch.Tensor, signs) -> torch.Tensor:
+    if x.shape[-1] != len(signs):
+        raise ValueError(f"cannot mirror a group of width {x.shape[-1]}; expected {len(signs)}")
+    return x * torch.tensor(signs, dtype=x.dtype, device=x.device)
+
+
+def mirror_actions(actions: torch.Tensor) -> torch.Tensor:
+    """(N, 3) actions of the mirrored world (a new tensor)."""
+    return _signed(actions, ACTION_SIGNS)
+
+
+def mirror_observations(obs: TensorDict) -> TensorDict:
+    """The observation the robot would get in the mirror image of its world (new tensors; groups it does not
+    know are refused rather than passed through unmirrored)."""
+    out = {}
+    for key, x in obs.items():
+        if key == "depth":
+            out[key] = torch.flip(x, dims=(-1,))
+        elif key == "state":
+            out[key] = _signed(x, STATE_SIGNS)
+        elif key == "waypoints":
+            out[key] = _signed(x.reshape(*x.shape[:-1], -1, 2), (1.0, -1.0)).reshape(x.shape)
+        elif key == "contact":
+            out[key] = _signed(x, CONTACT_SIGNS)
+        elif key == "privileged":
+            people, tail = x[..., :-2].reshape(*x.shape[:-1], -1, 4), x[..., -2:]
+            empty = (people[..., :2] == FAR_PERSON_M).all(-1, keepdim=True)      # no one there: stays put
+            people = torch.where(empty, people, _signed(people, PERSON_SIGNS))
+            out[key] = torch.cat([people.reshape(*x.shape[:-1], -1), tail], -1)
+        elif key == "aux_targets":
+            out[key] = x[..., list(AUX_ORDER)].clone()
+        else:
+            raise ValueError(f"observation group {key!r} has no mirror image defined (warpcrowd.mirror)")
+    return TensorDict(out, batch_size=obs.batch_size, device=obs.device)
+
+
+def mirrored(policy: Callable[[TensorDict], torch.Tensor]) -> Callable[[TensorDict], torch.Tensor]:
+    """``obs -> actions`` of ``policy`` seen in a mirror: for a crowd that keeps to the other side."""
+    def policy_m(obs: TensorDict) -> torch.Tensor:
+        return mirror_actions(policy(mirror_observations(obs)))
+    return policy_m
