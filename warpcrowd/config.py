@@ -488,6 +488,11 @@ class TrainConfig(_Validated):
     # The actor also reads the critic's privileged group (the nearest people's positions and velocities in the
     # robot frame, all around): a teacher / upper bound on what better sensing could give, not deployable.
     privileged_actor: bool = False
+    # Mirror symmetry (warpcrowd.mirror through rsl-rl's Symmetry extension; Mittal et al., ICRA 2024): every
+    # mini-batch also holds its mirror image (the same transitions reflected: a crowd that keeps to the other
+    # side), and / or a loss on the actor's disagreement with its own mirror image, weighted by mirror_loss_coef
+    mirror_augmentation: bool = False
+    mirror_loss_coef: float = 0.0
 
     def validate(self):
         _check("train.max_steps", self.max_steps, 1, 10**12, integer=True)
@@ -501,6 +506,8 @@ class TrainConfig(_Validated):
         _check("train.lam", self.lam, 0.0, 1.0)
         _check("train.save_interval", self.save_interval, 1, 10**6, integer=True)
         _check_bool("train.privileged_actor", self.privileged_actor)
+        _check_bool("train.mirror_augmentation", self.mirror_augmentation)
+        _check("train.mirror_loss_coef", self.mirror_loss_coef, 0.0, 100.0)
 
 
 @dataclass

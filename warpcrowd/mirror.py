@@ -9,7 +9,8 @@ observation or action, so for any policy ``pi`` the mirrored policy
 acts in the mirrored world exactly as ``pi`` acts in the original (``tests/test_mirror.py`` checks it on a
 rollout: a world and its mirror image, ``pi`` in one and ``pi_m`` in the other, give mirrored trajectories). A
 robot whose weights learned a right-hand crowd, deployed where people keep left, can run ``pi_m``
-(``train/eval.py --mirror``).
+(``train/eval.py --mirror``). In training, ``augment`` is rsl-rl's symmetry augmentation function
+(``train.mirror_augmentation``, ``train.mirror_loss_coef``).
 
 The maps follow the observation groups of ``warpcrowd.task`` (its module docstring has the layout):
   depth       every camera image flipped left-right (the cameras sit on the robot's x axis, principal point
@@ -82,3 +83,13 @@ def mirrored(policy: Callable[[TensorDict], torch.Tensor]) -> Callable[[TensorDi
     def policy_m(obs: TensorDict) -> torch.Tensor:
         return mirror_actions(policy(mirror_observations(obs)))
     return policy_m
+
+
+def augment(env=None, obs: TensorDict | None = None, actions: torch.Tensor | None = None):
+    """rsl-rl's ``Symmetry.data_augmentation_func``: ``[originals; mirror images]`` of a mini-batch's observations
+    and actions (either may be None). Mirrored transitions keep their original's returns and advantages: right
+    for a crowd that keeps either side evenly (``crowd.traffic_side="random"``); in a right-hand crowd they
+    stand for the left-hand one the robot never meets."""
+    out_obs = None if obs is None else torch.cat([obs, mirror_observations(obs)], dim=0)
+    out_act = None if actions is None else torch.cat([actions, mirror_actions(actions)], dim=0)
+    return out_obs, out_act

@@ -496,6 +496,12 @@ def make_runner_cfg(
             "share_cnn_encoders": False,  # shared encoders get two Adam steps per update in 5.5.1
             "aux_loss_coef": train_cfg.aux_loss_coef,
             "aux_targets_key": AUX_TARGETS_KEY,
+            "symmetry_cfg": {
+                "data_augmentation_func": "warpcrowd.mirror:augment",
+                "use_data_augmentation": bool(train_cfg.mirror_augmentation),
+                "use_mirror_loss": train_cfg.mirror_loss_coef > 0.0,
+                "mirror_loss_coeff": float(train_cfg.mirror_loss_coef),
+            } if train_cfg.mirror_augmentation or train_cfg.mirror_loss_coef > 0.0 else None,
         },
         "actor": {
             "class_name": "warpcrowd.policy:AuxCNNModel",
