@@ -82,6 +82,8 @@ def test_play_checkpoint_and_a_corrupt_one(tmp_path, capsys):
     del env
     assert play.main(SMALL + ["--checkpoint", str(ckpt), "--steps", "3"]) == 0
     assert f"checkpoint {ckpt}" in capsys.readouterr().out
+    assert play.main(SMALL + ["--checkpoint", str(ckpt), "--steps", "3", "--mirror"]) == 0
+    assert f"checkpoint {ckpt} (mirrored)" in capsys.readouterr().out
     bad = tmp_path / "corrupt.pt"
     bad.write_bytes(b"not a checkpoint")
     assert _exit_code(SMALL + ["--checkpoint", str(bad), "--steps", "3"]) == 2
@@ -107,6 +109,7 @@ def test_abbreviated_flag_is_refused(capsys):
     (["--depth", "out.png"], forward, "must end with .npz"),
     (["--world", "1"], forward, "--world 1 is out of range"),
     (["--steps", "0"], forward, "--steps 0 is out of range"),
+    (["--baseline", "follow", "--mirror"], None, "--mirror needs --checkpoint"),
 ])
 def test_bad_requests_exit_2(argv, policy, message, capsys):
     assert _exit_code(["--device", "cpu"] + argv, policy) == 2

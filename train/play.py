@@ -63,6 +63,8 @@ def parse(argv=None):
     p.add_argument("--depth", type=str, default=None, help="write the robot's depth frames (.npz) and a PNG strip")
     p.add_argument("--camera", type=str, default="front", help="camera for --depth (default front)")
     p.add_argument("--viewer", type=str, default=None, choices=VIEWERS, help="show the run live (Newton viewers)")
+    p.add_argument("--mirror", action="store_true",
+                   help="play the checkpoint's mirror image (warpcrowd.mirror), e.g. with --set crowd.traffic_side=left")
     p.add_argument("--no_progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
@@ -97,6 +99,9 @@ def _check_args(args, have_policy: bool):
             close = difflib.get_close_matches(args.baseline, names, n=1)
             raise PlayError(f"--baseline {args.baseline!r} is unknown; allowed {', '.join(names)}"
                             + (f" (did you mean {close[0]!r}?)" if close else ""))
+    if args.mirror and args.checkpoint is None:
+        raise PlayError("--mirror needs --checkpoint: the baselines read the world's state, not only the "
+                        "observations, so their mirror image is not defined")
     if not 0 <= args.world < args.num_envs:
         raise PlayError(f"--world {args.world} is out of range; allowed [0, {args.num_envs - 1}] "
                         f"(--num_envs {args.num_envs})")
@@ -127,7 +132,12 @@ def _make_policy(args, env):
     if args.checkpoint is not None:
         from warpcrowd.evaluation import load_policy
 
-        return load_policy(args.checkpoint, env), f"checkpoint {args.checkpoint}"
+        policy, name = load_policy(args.checkpoint, env), f"checkpoint {args.checkpoint}"
+        if args.mirror:
+            from warpcrowd.mirror import mirrored
+
+            policy, name = mirrored(policy), name + " (mirrored)"
+        return policy, name
     from warpcrowd.baselines import make_baseline
 
     try:
