@@ -64,6 +64,8 @@ def main(argv=None):
     from warpcrowd.cli import add_set_arg, apply_overrides
     add_set_arg(p, "reward.blind_motion=-0.2")
     args = p.parse_args(argv)
+    from warpcrowd.device import code_state, machine_info
+    git_commit, git_dirty = code_state()
 
     import torch
     import warp as wp
@@ -92,9 +94,9 @@ def main(argv=None):
     policy = runner.get_inference_policy(env.device)
     trained = rollout(env, policy, args.eval_steps)
     print("trained:", trained, f"({train_s:.0f} s of training)", flush=True)
-    from warpcrowd.device import machine_info
     out = {"date": datetime.date.today().isoformat(), "command": "python " + " ".join(sys.argv),
            "device": env.device, "card": machine_info(env.device)[0],
+           "git_commit": git_commit, "git_code_modified": git_dirty,
            "iterations": args.iterations, "control_steps": args.iterations * args.num_envs * cfg.train.num_steps_per_env,
            "train_wall_s": round(train_s, 1), "random": rand, "trained": trained}
     if args.json:

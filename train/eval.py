@@ -25,7 +25,6 @@ import hashlib
 import json
 import os
 import shlex
-import subprocess
 import sys
 import time
 
@@ -35,6 +34,7 @@ from warpcrowd.cli import (StrictParser, add_common_args, add_set_arg, apply_ove
                            run_main)
 from warpcrowd.baselines import BASELINES, baseline_params  # noqa: E402
 from warpcrowd.config import ConfigError, RandomizationConfig, WarpCrowdConfig  # noqa: E402
+from warpcrowd.device import code_state  # noqa: E402
 
 EVAL_LAYOUT_SEED = 1          # held-out hallways (training generates its set with layout seed 0)
 CPU_DEFAULT_NUM_ENVS = 16
@@ -145,27 +145,9 @@ def _sha256(path: str) -> str:
     return h.hexdigest()
 
 
-CODE_DIRS = ("warpcrowd", "kernels", "scenes_usd", "train")   # what an evaluation's result depends on
-
-
-def _git_state() -> tuple[str | None, bool | None]:
-    """(HEAD commit, whether the code differs from it: tracked changes under CODE_DIRS).
-
-    Read when the evaluation starts: a commit made while it runs is not the code it ran."""
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
-        diff = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", *CODE_DIRS], cwd=root,
-                              capture_output=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None, None
-    commit = head.stdout.strip() or None
-    return commit, (diff.returncode != 0 if commit and diff.returncode in (0, 1) else None)
-
-
 def main(argv=None):
     args = parse(argv)
-    git_commit, git_dirty = _git_state()
+    git_commit, git_dirty = code_state()              # read at the start: a commit made while it runs is not its code
     if args.trials < 1:
         raise ConfigError(f"--trials={args.trials} is out of range; allowed >= 1")
     if args.checkpoint is not None and not os.path.isfile(args.checkpoint):

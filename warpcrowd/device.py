@@ -1,8 +1,13 @@
-"""Device selection: CUDA when available, else CPU; ``--device`` overrides. One code path on both."""
+"""Device selection: CUDA when available, else CPU; ``--device`` overrides. One code path on both.
+
+Also what a committed result records of where it ran: the machine (``machine_info``), the numerics of its CPU
+kernels (``numerics_info``) and the code (``code_state``)."""
 
 from __future__ import annotations
 
+import os
 import re
+import subprocess
 
 _DEVICE_RE = re.compile(r"^(cpu|cuda(:\d+)?)$")
 
@@ -96,3 +101,20 @@ def _cpuinfo_first_block(cpuinfo: str = "/proc/cpuinfo") -> dict:
     except OSError:
         pass
     return fields
+
+
+CODE_DIRS = ("warpcrowd", "kernels", "scenes_usd", "train")   # what a result of this repository depends on
+
+
+def code_state() -> tuple[str | None, bool | None]:
+    """(HEAD commit, whether the code differs from it: tracked changes under CODE_DIRS); (None, None) outside a
+    git checkout. Read it when a run starts: a commit made while it runs is not the code it ran."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        diff = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", *CODE_DIRS], cwd=root,
+                              capture_output=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+    commit = head.stdout.strip() or None
+    return commit, (diff.returncode != 0 if commit and diff.returncode in (0, 1) else None)
