@@ -8,6 +8,7 @@ mirrored paths. The unmirrored weights in world 1 are the contrast: they do not.
 from __future__ import annotations
 
 import os
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -161,3 +162,31 @@ def test_the_mirror_loss_trains_the_actor_towards_its_own_mirror_image(tmp_path)
     assert b0 == pytest.approx(b1, rel=1e-5)                      # the same initial actor
     assert sym0 is None and sym1 is not None and sym1.use_data_augmentation and sym1.use_mirror_loss
     assert a1 < 0.2 * a0 and a1 < 0.2 * b1, (a0, a1, b1)
+
+
+@pytest.mark.skipif(not os.path.isfile(SHIPPED), reason="the shipped checkpoint is not in this checkout")
+def test_the_mirrored_export_is_the_mirrored_policy(tmp_path):
+    """``train/export.py --mirror``: the TorchScript and ONNX files of MirroredActor give the mirrored policy's
+    actions (and not the unmirrored ones), say so in their input layout, and load in the evaluation as is."""
+    import json
+
+    import numpy as np
+
+    from warpcrowd.evaluation import load_policy
+    from warpcrowd.mirror import MirroredActor
+    from warpcrowd.policy import export_policy, onnx_actions
+    from warpcrowd.task import WarpCrowdEnv
+
+    env = WarpCrowdEnv(WarpCrowdConfig(num_envs=2, device="cpu", seed=1, scene=SceneConfig(num_layouts=2),
+                                       crowd=CrowdConfig(max_pedestrians=8, density_ppm2=1.0)))
+    for _ in range(3):
+        obs, _, _, _ = env.step(torch.tensor([[0.5, 0.1, -0.2], [0.0, -0.3, 0.4]]))
+    pi = load_policy(SHIPPED, env)
+    paths = export_policy(MirroredActor(pi.actor, obs), tmp_path / "left")
+    assert json.load(open(paths["io"]))["mirrored"] is True
+    want, plain = mirrored(pi)(obs), pi(obs)
+    assert float((want - plain).abs().max()) > 1e-2                # the mirror changes what the robot does
+    np.testing.assert_allclose(onnx_actions(paths["onnx"], obs), want.numpy(), atol=1e-4, rtol=0)
+    np.testing.assert_allclose(load_policy(paths["jit"], env)(obs).numpy(), want.numpy(), atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="'privileged' has no sign-flip mirror image"):
+        MirroredActor(SimpleNamespace(obs_groups=["privileged"], obs_dim=34), obs)

@@ -1,6 +1,10 @@
 """Export a warpcrowd checkpoint's actor to TorchScript and ONNX (no auxiliary heads), atomically.
 
     python train/export.py --checkpoint checkpoints/h200_5m_paper/model_49.pt --out checkpoints/h200_5m_paper
+    python train/export.py --checkpoint checkpoints/h200_5m_paper/model_49.pt --mirror --out exported_left
+
+``--mirror`` exports the policy's mirror image (warpcrowd.mirror.MirroredActor), for a crowd that keeps left: the
+weights that learned a right-hand crowd, as one file (``"mirrored": true`` in its input layout).
 
 The actor is rebuilt from the runner config stored in the checkpoint (weights-only load) on a tiny CPU env
 that supplies the observation shapes; the ONNX export is checked against the torch policy (max |diff|).
@@ -20,6 +24,7 @@ def main(argv=None):
     p = StrictParser(description=__doc__)
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--out", required=True)
+    p.add_argument("--mirror", action="store_true", help="export the policy's mirror image (for left-hand traffic)")
     args = p.parse_args(argv)
     import torch
 
@@ -33,8 +38,13 @@ def main(argv=None):
     env = WarpCrowdEnv(WarpCrowdConfig(num_envs=1, device="cpu", scene=SceneConfig(num_layouts=2),
                                        crowd=CrowdConfig(max_pedestrians=8)))
     policy = load_policy(args.checkpoint, env)
-    paths = export_policy(policy.actor, args.out)
     obs = env.get_observations()
+    actor = policy.actor
+    if args.mirror:
+        from warpcrowd.mirror import MirroredActor, mirrored
+
+        actor, policy = MirroredActor(actor, obs), mirrored(policy)
+    paths = export_policy(actor, args.out)
     diff = float(abs(torch.as_tensor(onnx_actions(paths["onnx"], obs)) - policy(obs)).max())
     print(f"[warpcrowd] exported {paths}; ONNX vs torch max |diff| = {diff:.2e}")
     return 0

@@ -9,7 +9,7 @@ observation or action, so for any policy ``pi`` the mirrored policy
 acts in the mirrored world exactly as ``pi`` acts in the original (``tests/test_mirror.py`` checks it on a
 rollout: a world and its mirror image, ``pi`` in one and ``pi_m`` in the other, give mirrored trajectories). A
 robot whose weights learned a right-hand crowd, deployed where people keep left, can run ``pi_m``
-(``train/eval.py --mirror``). In training, ``augment`` is rsl-rl's symmetry augmentation function
+(``train/eval.py --mirror``), or ship it as such (``train/export.py --mirror``: ``MirroredActor``). In training, ``augment`` is rsl-rl's symmetry augmentation function
 (``train.mirror_augmentation``, ``train.mirror_loss_coef``).
 
 The maps follow the observation groups of ``warpcrowd.task`` (its module docstring has the layout):
@@ -30,6 +30,7 @@ from typing import Callable
 
 import torch
 from tensordict import TensorDict
+from torch import nn
 
 from warpcrowd.task import FAR_PERSON_M
 
@@ -40,6 +41,21 @@ STATE_SIGNS = (1.0, -1.0, -1.0, *ACTION_SIGNS, 1.0, 1.0, -1.0)
 CONTACT_SIGNS = (1.0, 1.0, -1.0, 1.0, 1.0, 1.0)
 PERSON_SIGNS = (1.0, -1.0, 1.0, -1.0)          # a nearest person in "privileged": x, y, vx, vy
 AUX_ORDER = (1, 0, 2)                          # (wall left, wall right, nearest human) -> right, left, human
+
+
+def group_signs(group: str, width: int) -> tuple[float, ...]:
+    """The mirror's sign per entry of a 1-D observation group that a sign flip mirrors (state, waypoints,
+    contact); ValueError for any other group, or a width that does not match the group's layout."""
+    if group == "waypoints":
+        if width % 2:
+            raise ValueError(f"cannot mirror waypoints of odd width {width}")
+        return (1.0, -1.0) * (width // 2)
+    signs = {"state": STATE_SIGNS, "contact": CONTACT_SIGNS}.get(group)
+    if signs is None:
+        raise ValueError(f"observation group {group!r} has no sign-flip mirror image (warpcrowd.mirror)")
+    if width != len(signs):
+        raise ValueError(f"cannot mirror a {group!r} group of width {width}; expected {len(signs)}")
+    return signs
 
 
 def _signed(x: torch.Tensor, signs) -> torch.Tensor:
@@ -60,12 +76,8 @@ def mirror_observations(obs: TensorDict) -> TensorDict:
     for key, x in obs.items():
         if key == "depth":
             out[key] = torch.flip(x, dims=(-1,))
-        elif key == "state":
-            out[key] = _signed(x, STATE_SIGNS)
-        elif key == "waypoints":
-            out[key] = _signed(x.reshape(*x.shape[:-1], -1, 2), (1.0, -1.0)).reshape(x.shape)
-        elif key == "contact":
-            out[key] = _signed(x, CONTACT_SIGNS)
+        elif key in ("state", "waypoints", "contact"):
+            out[key] = _signed(x, group_signs(key, x.shape[-1]))
         elif key == "privileged":
             people, tail = x[..., :-2].reshape(*x.shape[:-1], -1, 4), x[..., -2:]
             empty = (people[..., :2] == FAR_PERSON_M).all(-1, keepdim=True)      # no one there: stays put
@@ -93,3 +105,74 @@ def augment(env=None, obs: TensorDict | None = None, actions: torch.Tensor | Non
     out_obs = None if obs is None else torch.cat([obs, mirror_observations(obs)], dim=0)
     out_act = None if actions is None else torch.cat([actions, mirror_actions(actions)], dim=0)
     return out_obs, out_act
+
+
+# ------------------------------------------------------------------------------------------- export
+
+
+class MirroredActor(nn.Module):
+    """An actor's mirror image in the shape ``warpcrowd.policy.export_policy`` exports: rsl-rl's TorchScript and
+    ONNX modules of ``actor`` behind the mirror maps (the concatenated 1-D input times its signs, every image
+    flipped left-right, the actions times theirs), so a deployment gets ``pi_m`` as one file. The 1-D groups'
+    widths come from an observation TensorDict ``obs``; an actor that reads the privileged group (whose empty
+    slots are not a sign flip) is refused."""
+
+    mirrored = True
+
+    def __init__(self, actor: nn.Module, obs: TensorDict):
+        super().__init__()
+        self.actor = actor
+        signs = []
+        for g in actor.obs_groups:
+            signs.extend(group_signs(g, obs[g].shape[-1]))
+        if len(signs) != actor.obs_dim:
+            raise ValueError(f"the 1-D groups {actor.obs_groups} have {len(signs)} values; the actor reads {actor.obs_dim}")
+        self.register_buffer("signs_1d", torch.tensor(signs, dtype=torch.float32))
+        self.register_buffer("action_signs", torch.tensor(ACTION_SIGNS, dtype=torch.float32))
+        for name in ("obs_groups", "obs_dim", "obs_groups_2d", "obs_channels_2d", "obs_dims_2d"):
+            setattr(self, name, getattr(actor, name))       # what warpcrowd.policy.actor_io reads
+
+    def as_jit(self) -> nn.Module:
+        return _MirroredJit(self.actor.as_jit(), self.signs_1d.cpu(), self.action_signs.cpu())
+
+    def as_onnx(self, verbose: bool = False) -> nn.Module:
+        return _MirroredOnnx(self.actor.as_onnx(verbose=verbose), self.signs_1d.cpu(), self.action_signs.cpu())
+
+
+class _MirroredJit(nn.Module):
+    def __init__(self, inner: nn.Module, signs_1d: torch.Tensor, action_signs: torch.Tensor):
+        super().__init__()
+        self.inner = inner
+        self.register_buffer("signs_1d", signs_1d)
+        self.register_buffer("action_signs", action_signs)
+
+    def forward(self, obs_1d: torch.Tensor, obs_2d: list[torch.Tensor]) -> torch.Tensor:
+        flipped = [torch.flip(x, dims=[-1]) for x in obs_2d]
+        return self.inner(obs_1d * self.signs_1d, flipped) * self.action_signs
+
+    @torch.jit.export
+    def reset(self) -> None:
+        pass
+
+
+class _MirroredOnnx(nn.Module):
+    def __init__(self, inner: nn.Module, signs_1d: torch.Tensor, action_signs: torch.Tensor):
+        super().__init__()
+        self.inner = inner
+        self.register_buffer("signs_1d", signs_1d)
+        self.register_buffer("action_signs", action_signs)
+
+    def forward(self, obs_1d: torch.Tensor, *obs_2d: torch.Tensor) -> torch.Tensor:
+        flipped = [torch.flip(x, dims=[-1]) for x in obs_2d]
+        return self.inner(obs_1d * self.signs_1d, *flipped) * self.action_signs
+
+    def get_dummy_inputs(self) -> tuple[torch.Tensor, ...]:
+        return self.inner.get_dummy_inputs()
+
+    @property
+    def input_names(self) -> list[str]:
+        return self.inner.input_names
+
+    @property
+    def output_names(self) -> list[str]:
+        return self.inner.output_names

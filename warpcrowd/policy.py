@@ -526,13 +526,16 @@ def build_actor(obs: TensorDict, runner_cfg: dict, num_actions: int = 3) -> nn.M
 
 def actor_io(actor: nn.Module) -> dict:
     """Input layout of the exported actor: 1-D groups (concatenated in this order into ``obs``), image groups."""
-    return {
+    io = {
         "obs_groups_1d": list(actor.obs_groups),
         "obs_dim_1d": int(actor.obs_dim),
         "obs_groups_2d": list(actor.obs_groups_2d),
         "obs_shapes_2d": [[int(c), int(h), int(w)] for c, (h, w) in zip(actor.obs_channels_2d, actor.obs_dims_2d)],
         "output": "actions",
     }
+    if getattr(actor, "mirrored", False):       # warpcrowd.mirror.MirroredActor: for a crowd that keeps left
+        io["mirrored"] = True
+    return io
 
 
 def split_actor_obs(io: dict, obs: TensorDict) -> tuple[torch.Tensor, list[torch.Tensor]]:
