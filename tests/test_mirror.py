@@ -167,7 +167,8 @@ def test_the_mirror_loss_trains_the_actor_towards_its_own_mirror_image(tmp_path)
 @pytest.mark.skipif(not os.path.isfile(SHIPPED), reason="the shipped checkpoint is not in this checkout")
 def test_the_mirrored_export_is_the_mirrored_policy(tmp_path):
     """``train/export.py --mirror``: the TorchScript and ONNX files of MirroredActor give the mirrored policy's
-    actions (and not the unmirrored ones), say so in their input layout, and load in the evaluation as is."""
+    actions (and not the unmirrored ones), say so in their input layout, and load in the evaluation as is; so do
+    the committed ones in checkpoints/h200_5m_paper/left_traffic."""
     import json
 
     import numpy as np
@@ -188,5 +189,9 @@ def test_the_mirrored_export_is_the_mirrored_policy(tmp_path):
     assert float((want - plain).abs().max()) > 1e-2                # the mirror changes what the robot does
     np.testing.assert_allclose(onnx_actions(paths["onnx"], obs), want.numpy(), atol=1e-4, rtol=0)
     np.testing.assert_allclose(load_policy(paths["jit"], env)(obs).numpy(), want.numpy(), atol=1e-5, rtol=0)
+    shipped = os.path.join(os.path.dirname(SHIPPED), "left_traffic")             # the committed export of it
+    np.testing.assert_allclose(onnx_actions(os.path.join(shipped, "policy.onnx"), obs), want.numpy(), atol=1e-4, rtol=0)
+    np.testing.assert_allclose(load_policy(os.path.join(shipped, "policy.pt"), env)(obs).numpy(), want.numpy(),
+                               atol=1e-5, rtol=0)
     with pytest.raises(ValueError, match="'privileged' has no sign-flip mirror image"):
         MirroredActor(SimpleNamespace(obs_groups=["privileged"], obs_dim=34), obs)
