@@ -30,8 +30,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import (StrictParser, add_common_args, add_set_arg, apply_overrides, config_from_args,  # noqa: E402
-                           run_main)
+from warpcrowd.cli import (MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, add_set_arg,  # noqa: E402
+                           apply_overrides, config_from_args, run_main)
 from warpcrowd.baselines import BASELINES, baseline_params  # noqa: E402
 from warpcrowd.config import ConfigError, RandomizationConfig, WarpCrowdConfig  # noqa: E402
 from warpcrowd.device import code_state  # noqa: E402
@@ -154,8 +154,7 @@ def main(argv=None):
         raise ConfigError(f"--checkpoint {args.checkpoint!r}: no such file")
     bparams = parse_baseline_params(args.baseline, args.baseline_param)
     if args.mirror and args.baseline is not None:
-        raise ConfigError("--mirror needs --checkpoint: the baselines read the world's state, not only the "
-                          "observations, so their mirror image is not defined")
+        raise ConfigError(MIRROR_NEEDS_CHECKPOINT)
     trained = _checkpoint_cfg(args.checkpoint) if args.checkpoint else None
     base = protocol_base(trained)
     if args.num_envs is None:

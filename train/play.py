@@ -28,7 +28,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import StrictParser, add_common_args, config_from_args, density_arg, user_errors  # noqa: E402
+from warpcrowd.cli import (MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, config_from_args,  # noqa: E402
+                           density_arg, user_errors)
 
 import warp as wp  # noqa: E402
 
@@ -100,8 +101,7 @@ def _check_args(args, have_policy: bool):
             raise PlayError(f"--baseline {args.baseline!r} is unknown; allowed {', '.join(names)}"
                             + (f" (did you mean {close[0]!r}?)" if close else ""))
     if args.mirror and args.checkpoint is None:
-        raise PlayError("--mirror needs --checkpoint: the baselines read the world's state, not only the "
-                        "observations, so their mirror image is not defined")
+        raise PlayError(MIRROR_NEEDS_CHECKPOINT)
     if not 0 <= args.world < args.num_envs:
         raise PlayError(f"--world {args.world} is out of range; allowed [0, {args.num_envs - 1}] "
                         f"(--num_envs {args.num_envs})")

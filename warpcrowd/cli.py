@@ -170,6 +170,10 @@ def config_from_args(args, base: WarpCrowdConfig | None = None) -> WarpCrowdConf
 
 
 # Errors that mean bad input, each naming the field or file and what is wrong: a command prints them as one line.
+# train/eval.py and train/play.py refuse --mirror without --checkpoint with this message
+MIRROR_NEEDS_CHECKPOINT = ("--mirror needs --checkpoint: the baselines read the world's state, not only the "
+                           "observations, so their mirror image is not defined")
+
 USER_ERRORS = (("warpcrowd.config", "ConfigError"), ("warpcrowd.checkpoint", "CheckpointError"),
                ("scenes_usd.usd_io", "StageError"), ("warpcrowd.recording", "RecordingError"))
 

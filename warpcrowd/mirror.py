@@ -139,13 +139,17 @@ class MirroredActor(nn.Module):
         return _MirroredOnnx(self.actor.as_onnx(verbose=verbose), self.signs_1d.cpu(), self.action_signs.cpu())
 
 
-class _MirroredJit(nn.Module):
+class _MirroredExport(nn.Module):
+    """rsl-rl's export module ``inner`` and the mirror's signs; the subclasses take its two call conventions."""
+
     def __init__(self, inner: nn.Module, signs_1d: torch.Tensor, action_signs: torch.Tensor):
         super().__init__()
         self.inner = inner
         self.register_buffer("signs_1d", signs_1d)
         self.register_buffer("action_signs", action_signs)
 
+
+class _MirroredJit(_MirroredExport):
     def forward(self, obs_1d: torch.Tensor, obs_2d: list[torch.Tensor]) -> torch.Tensor:
         flipped = [torch.flip(x, dims=[-1]) for x in obs_2d]
         return self.inner(obs_1d * self.signs_1d, flipped) * self.action_signs
@@ -155,13 +159,7 @@ class _MirroredJit(nn.Module):
         pass
 
 
-class _MirroredOnnx(nn.Module):
-    def __init__(self, inner: nn.Module, signs_1d: torch.Tensor, action_signs: torch.Tensor):
-        super().__init__()
-        self.inner = inner
-        self.register_buffer("signs_1d", signs_1d)
-        self.register_buffer("action_signs", action_signs)
-
+class _MirroredOnnx(_MirroredExport):
     def forward(self, obs_1d: torch.Tensor, *obs_2d: torch.Tensor) -> torch.Tensor:
         flipped = [torch.flip(x, dims=[-1]) for x in obs_2d]
         return self.inner(obs_1d * self.signs_1d, *flipped) * self.action_signs
