@@ -236,6 +236,16 @@ def test_checkpoint_from_a_one_iteration_run_evaluates(tmp_path, small_env):
     assert torch.allclose(ev.load_policy(jit_path, small_env)(small_env.get_observations()), a, atol=1e-5)
 
     evaluate = _load_script("eval")
+    # an export records the run's config (export_policy(trained_cfg=...)): eval.py of the file evaluates it on
+    # the robot it was trained for; an export without one gets the defaults
+    assert evaluate._checkpoint_cfg(jit_path) is None
+    tied = evaluate._checkpoint_cfg(ckpt).to_dict()
+    tied["robot"]["heading_follows_motion"] = True
+    io = dict(actor_io(policy.actor), warpcrowd_cfg=tied)
+    torch.jit.save(jit, jit_path, _extra_files={"warpcrowd_io.json": json.dumps(io)})
+    assert ev.exported_io(jit_path)["warpcrowd_cfg"]["robot"]["heading_follows_motion"] is True
+    assert evaluate._checkpoint_cfg(jit_path).robot.heading_follows_motion is True
+    assert evaluate._checkpoint_cfg(ckpt).robot.heading_follows_motion is False
     out = str(tmp_path / "ckpt.json")
     assert evaluate.main(["--checkpoint", ckpt, "--trials", "4", *SMALL, "--episode_length_s", "2", "--out", out]) == 0
     with open(out) as f:

@@ -1,27 +1,30 @@
-"""The policy shipped in checkpoints/ loads safely on the CPU, acts, its exports agree with it, and its CPU
-evaluation reproduces the committed table (first wave of trials)."""
+"""The policies shipped in checkpoints/ load safely on the CPU, act, their exports agree with them, and their
+CPU evaluations reproduce the committed tables (first wave of trials)."""
 
 import json
 import os
 
 import numpy as np
+import pytest
 import torch
 
 from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SHIPPED = os.path.join(ROOT, "checkpoints", "h200_5m_paper")
+SHIPPED = os.path.join(ROOT, "checkpoints", "h200_5m_paper")        # the paper's recipe, the reference
+LOOK_TIED = os.path.join(ROOT, "checkpoints", "h200_5m_look_tied")  # the best: the camera tied to the motion
 
 
-def test_shipped_checkpoint_loads_weights_only_and_runs_on_cpu():
+@pytest.mark.parametrize("folder, iteration", [(SHIPPED, 49), (LOOK_TIED, 50)])
+def test_shipped_checkpoint_loads_weights_only_and_runs_on_cpu(folder, iteration):
     from warpcrowd.checkpoint import load_checkpoint
     from warpcrowd.evaluation import load_policy
     from warpcrowd.policy import onnx_actions
     from warpcrowd.task import WarpCrowdEnv
 
-    ck = os.path.join(SHIPPED, "model_49.pt")
+    ck = os.path.join(folder, f"model_{iteration}.pt")
     state = load_checkpoint(ck)                        # weights_only=True; trained on CUDA, mapped to CPU
-    assert state["iter"] == 49
+    assert state["iter"] == iteration
     env = WarpCrowdEnv(WarpCrowdConfig(num_envs=2, device="cpu", scene=SceneConfig(num_layouts=2),
                                        crowd=CrowdConfig(max_pedestrians=6)))
     policy = load_policy(ck, env)
@@ -31,9 +34,9 @@ def test_shipped_checkpoint_loads_weights_only_and_runs_on_cpu():
         assert a.shape == (2, 3) and torch.isfinite(a).all()
         obs, _, _, _ = env.step(a)
     one = obs[0:1]
-    onnx = onnx_actions(os.path.join(SHIPPED, "policy.onnx"), one)
+    onnx = onnx_actions(os.path.join(folder, "policy.onnx"), one)
     np.testing.assert_allclose(onnx, policy(one).numpy(), atol=1e-4)
-    jit = load_policy(os.path.join(SHIPPED, "policy.pt"), env)
+    jit = load_policy(os.path.join(folder, "policy.pt"), env)
     np.testing.assert_allclose(jit(one).numpy(), policy(one).numpy(), atol=1e-4)
 
 
@@ -128,6 +131,41 @@ def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
                       "only the outcome check ran")
         return
     _assert_same_trials(ours, same_cpu[0])
+
+
+LOOK_TIED_REFERENCE = "benchmarks/results/eval/h200_queue/look_tied_seed0_amd_fam25_cpu360.json"
+
+
+def test_look_tied_policy_reproduces_its_committed_table(tmp_path):
+    """The camera-tied policy: its first wave repeats the committed file bit for bit on that kind of CPU
+    (AMD family 25, AVX-512), and on any CPU the same draws with outcomes that differ in few trials and in no
+    direction. Its export records the tie, so eval.py of policy.pt evaluates the same robot as of the
+    checkpoint (the third action ignored, the camera following the motion)."""
+    import importlib.util
+    import warnings
+
+    from warpcrowd.stats import mcnemar_exact_p
+
+    spec = importlib.util.spec_from_file_location("warpcrowd_eval_script", os.path.join(ROOT, "train", "eval.py"))
+    evaluate = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(evaluate)
+    from_ckpt = evaluate._checkpoint_cfg(os.path.join(LOOK_TIED, "model_50.pt"))
+    from_export = evaluate._checkpoint_cfg(os.path.join(LOOK_TIED, "policy.pt"))
+    assert from_ckpt.robot.heading_follows_motion and from_export.to_dict() == from_ckpt.to_dict()
+
+    run = _first_wave_here(tmp_path, ["--checkpoint", os.path.join(LOOK_TIED, "model_50.pt")])
+    ours, here = run["trials"], run["meta"]["numerics"]
+    meta, committed = _first_wave(LOOK_TIED_REFERENCE)
+    assert run["meta"]["config"]["robot"]["heading_follows_motion"] is True
+    _assert_same_draws(ours, committed)
+    ours_only = sum(a["success"] and not b["success"] for a, b in zip(ours, committed))
+    ref_only = sum(b["success"] and not a["success"] for a, b in zip(ours, committed))
+    assert ours_only + ref_only <= 12 and mcnemar_exact_p(ours_only, ref_only) >= 0.01, (ours_only, ref_only)
+    if not _made_on_this_kind_of_cpu(meta, here):
+        warnings.warn(f"the look-tied table was made on {meta['numerics']['cpu_id']}, not {here['cpu_id']}: "
+                      "only the outcome check ran")
+        return
+    _assert_same_trials(ours, committed)
 
 
 def test_path_follower_reproduces_its_committed_table_on_any_cpu(tmp_path):

@@ -6,7 +6,9 @@
 ``--mirror`` exports the policy's mirror image (warpcrowd.mirror.MirroredActor), for a crowd that keeps left: the
 weights that learned a right-hand crowd, as one file (``"mirrored": true`` in its input layout).
 
-The actor is rebuilt from the runner config stored in the checkpoint (weights-only load) on a tiny CPU env
+The run's config stored in the checkpoint goes into the export's input layout (``warpcrowd_cfg``), so that
+``train/eval.py`` of the exported file evaluates it on the robot it was trained for (e.g. with the camera tied
+to the motion). The actor is rebuilt from the runner config stored in the checkpoint (weights-only load) on a tiny CPU env
 that supplies the observation shapes; the ONNX export is checked against the torch policy (max |diff|).
 """
 
@@ -34,7 +36,9 @@ def main(argv=None):
     from warpcrowd.policy import export_policy, onnx_actions
     from warpcrowd.task import WarpCrowdEnv
 
-    load_checkpoint(args.checkpoint)                      # fail early, clearly, on a bad file
+    state = load_checkpoint(args.checkpoint)              # fail early, clearly, on a bad file
+    infos = state.get("infos") if isinstance(state.get("infos"), dict) else {}
+    trained_cfg = infos.get("warpcrowd_cfg") if isinstance(infos.get("warpcrowd_cfg"), dict) else None
     env = WarpCrowdEnv(WarpCrowdConfig(num_envs=1, device="cpu", scene=SceneConfig(num_layouts=2),
                                        crowd=CrowdConfig(max_pedestrians=8)))
     policy = load_policy(args.checkpoint, env)
@@ -44,7 +48,7 @@ def main(argv=None):
         from warpcrowd.mirror import MirroredActor, mirrored
 
         actor, policy = MirroredActor(actor, obs), mirrored(policy)
-    paths = export_policy(actor, args.out)
+    paths = export_policy(actor, args.out, trained_cfg=trained_cfg)
     diff = float(abs(torch.as_tensor(onnx_actions(paths["onnx"], obs)) - policy(obs)).max())
     print(f"[warpcrowd] exported {paths}; ONNX vs torch max |diff| = {diff:.2e}")
     return 0

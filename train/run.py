@@ -153,7 +153,7 @@ def main(argv=None):
     print(f"[warpcrowd] health: {env.health_counters()}")
     env.close()                                       # the CPU worker processes, if any
     if not args.no_export:
-        paths = export_policy(runner, os.path.join(log_dir, "exported"))
+        paths = export_policy(runner, os.path.join(log_dir, "exported"), trained_cfg=env.cfg.to_dict())
         print(f"[warpcrowd] exported {paths}")
     return 0
 

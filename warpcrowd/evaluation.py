@@ -188,9 +188,9 @@ def _is_torchscript(path: str) -> bool:
         return False
 
 
-def _load_torchscript_policy(path: str, dev):
+def _jit_load(path: str, dev):
+    """(module, its ``warpcrowd_io.json`` as a dict) of an exported TorchScript policy."""
     from warpcrowd.checkpoint import CheckpointError
-    from warpcrowd.policy import split_actor_obs
 
     import warnings
 
@@ -204,7 +204,22 @@ def _load_torchscript_policy(path: str, dev):
     if not extra["warpcrowd_io.json"]:
         raise CheckpointError(f"checkpoint {path!r}: TorchScript file without warpcrowd_io.json; export it with "
                               "warpcrowd.policy.export_policy")
-    io = json.loads(extra["warpcrowd_io.json"])
+    try:
+        return module, json.loads(extra["warpcrowd_io.json"])
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"checkpoint {path!r}: its warpcrowd_io.json is not JSON ({e})") from e
+
+
+def exported_io(path: str | os.PathLike) -> dict:
+    """The input layout an exported TorchScript policy was saved with (``warpcrowd.policy.actor_io``), and,
+    where the export recorded it, the run's config as ``warpcrowd_cfg``."""
+    return _jit_load(os.fspath(path), "cpu")[1]
+
+
+def _load_torchscript_policy(path: str, dev):
+    from warpcrowd.policy import split_actor_obs
+
+    module, io = _jit_load(path, dev)
     module.eval()
 
     def policy(o: TensorDict) -> torch.Tensor:

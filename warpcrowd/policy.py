@@ -555,7 +555,8 @@ def _fsync_replace(tmp: str, final: str) -> None:
 
 
 def export_policy(runner: OnPolicyRunner | nn.Module, out_dir: str | os.PathLike,
-                  jit_name: str = "policy.pt", onnx_name: str = "policy.onnx") -> dict[str, str]:
+                  jit_name: str = "policy.pt", onnx_name: str = "policy.onnx",
+                  trained_cfg: dict | None = None) -> dict[str, str]:
     """Export the actor as TorchScript and ONNX through rsl-rl's exporters; each file appears atomically.
 
     ``runner`` is an ``OnPolicyRunner`` or a bare actor model (the runner's export methods only use
@@ -567,7 +568,10 @@ def export_policy(runner: OnPolicyRunner | nn.Module, out_dir: str | os.PathLike
     weights to a ``.onnx.data`` sidecar; the model is small, so it is re-saved with the weights embedded
     (one self-contained file, one atomic rename). The input layout (group order) is stored in the ONNX
     metadata (``warpcrowd_io``) and in the TorchScript extra file ``warpcrowd_io.json``, and written as
-    ``policy_io.json``.
+    ``policy_io.json``. ``trained_cfg`` (``WarpCrowdConfig.to_dict()`` of the run) is stored there too, as
+    ``warpcrowd_cfg``: the robot and physics the actions mean something in (with
+    ``robot.heading_follows_motion`` the third action is ignored, and ``train/eval.py`` of the file must tie
+    the camera as in training), read back by :func:`warpcrowd.evaluation.exported_io`.
 
     Returns ``{"jit": path, "onnx": path, "io": path}``.
     """
@@ -580,6 +584,8 @@ def export_policy(runner: OnPolicyRunner | nn.Module, out_dir: str | os.PathLike
         actor = runner.alg.get_policy()
         runner_like = runner
     io = actor_io(actor)
+    if trained_cfg is not None:
+        io["warpcrowd_cfg"] = trained_cfg
     io_json = json.dumps(io, sort_keys=True)
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
