@@ -168,7 +168,7 @@ def test_the_mirror_loss_trains_the_actor_towards_its_own_mirror_image(tmp_path)
 def test_the_mirrored_export_is_the_mirrored_policy(tmp_path):
     """``train/export.py --mirror``: the TorchScript and ONNX files of MirroredActor give the mirrored policy's
     actions (and not the unmirrored ones), say so in their input layout, and load in the evaluation as is; so do
-    the committed ones in checkpoints/h200_5m_paper/left_traffic."""
+    the committed ones in checkpoints/h200_5m_paper/left_traffic and checkpoints/h200_5m_look_tied/left_traffic."""
     import json
 
     import numpy as np
@@ -193,5 +193,12 @@ def test_the_mirrored_export_is_the_mirrored_policy(tmp_path):
     np.testing.assert_allclose(onnx_actions(os.path.join(shipped, "policy.onnx"), obs), want.numpy(), atol=1e-4, rtol=0)
     np.testing.assert_allclose(load_policy(os.path.join(shipped, "policy.pt"), env)(obs).numpy(), want.numpy(),
                                atol=1e-5, rtol=0)
+    # the camera-tied policy's committed mirror image: mirrored, and its layout records the tie it needs
+    tied = os.path.join(ROOT, "checkpoints", "h200_5m_look_tied")
+    want_tied = mirrored(load_policy(os.path.join(tied, "model_50.pt"), env))(obs)
+    io_tied = json.load(open(os.path.join(tied, "left_traffic", "policy_io.json")))
+    assert io_tied["mirrored"] is True and io_tied["warpcrowd_cfg"]["robot"]["heading_follows_motion"] is True
+    np.testing.assert_allclose(onnx_actions(os.path.join(tied, "left_traffic", "policy.onnx"), obs), want_tied.numpy(),
+                               atol=1e-4, rtol=0)
     with pytest.raises(ValueError, match="'privileged' has no sign-flip mirror image"):
         MirroredActor(SimpleNamespace(obs_groups=["privileged"], obs_dim=34), obs)
