@@ -88,6 +88,15 @@ def _assert_same_draws(ours, committed):
             assert a[k] == b[k], (a["trial"], k, a[k], b[k])
 
 
+def _assert_outcomes_agree(ours, committed):
+    """Successes that differ in few trials and in no direction (any CPU)."""
+    from warpcrowd.stats import mcnemar_exact_p
+
+    ours_only = sum(a["success"] and not b["success"] for a, b in zip(ours, committed))
+    ref_only = sum(b["success"] and not a["success"] for a, b in zip(ours, committed))
+    assert ours_only + ref_only <= 12 and mcnemar_exact_p(ours_only, ref_only) >= 0.01, (ours_only, ref_only)
+
+
 def _assert_same_trials(ours, committed):
     """The same draws and rollouts: outcomes equal, measurements within 1e-3."""
     _assert_same_draws(ours, committed)
@@ -110,19 +119,15 @@ def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
     not from one of like success (the other trained policies pass it)."""
     import warnings
 
-    from warpcrowd.stats import mcnemar_exact_p
-
     run = _first_wave_here(tmp_path, ["--checkpoint", os.path.join(SHIPPED, "model_49.pt")])
     ours, here = run["trials"], run["meta"]["numerics"]    # what the evaluation itself ran on (its threads)
 
     refs = {p: _first_wave(p) for p in (REFERENCE, *SAME_COMMAND_OTHER_CPUS)}
     committed = refs[REFERENCE][1]
     _assert_same_draws(ours, committed)
-    ours_only = sum(a["success"] and not b["success"] for a, b in zip(ours, committed))
-    ref_only = sum(b["success"] and not a["success"] for a, b in zip(ours, committed))
     # measured against the Intel file: 2 + 2 of 45 on an AVX2 AMD EPYC (7 with torch held to its scalar kernels),
     # 4 + 3 on an AVX-512 one
-    assert ours_only + ref_only <= 12 and mcnemar_exact_p(ours_only, ref_only) >= 0.01, (ours_only, ref_only)
+    _assert_outcomes_agree(ours, committed)
 
     same_cpu = [trials for meta, trials in refs.values() if _made_on_this_kind_of_cpu(meta, here)]
     if not same_cpu:
@@ -144,8 +149,6 @@ def test_look_tied_policy_reproduces_its_committed_table(tmp_path):
     import importlib.util
     import warnings
 
-    from warpcrowd.stats import mcnemar_exact_p
-
     spec = importlib.util.spec_from_file_location("warpcrowd_eval_script", os.path.join(ROOT, "train", "eval.py"))
     evaluate = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(evaluate)
@@ -158,9 +161,7 @@ def test_look_tied_policy_reproduces_its_committed_table(tmp_path):
     meta, committed = _first_wave(LOOK_TIED_REFERENCE)
     assert run["meta"]["config"]["robot"]["heading_follows_motion"] is True
     _assert_same_draws(ours, committed)
-    ours_only = sum(a["success"] and not b["success"] for a, b in zip(ours, committed))
-    ref_only = sum(b["success"] and not a["success"] for a, b in zip(ours, committed))
-    assert ours_only + ref_only <= 12 and mcnemar_exact_p(ours_only, ref_only) >= 0.01, (ours_only, ref_only)
+    _assert_outcomes_agree(ours, committed)
     if not _made_on_this_kind_of_cpu(meta, here):
         warnings.warn(f"the look-tied table was made on {meta['numerics']['cpu_id']}, not {here['cpu_id']}: "
                       "only the outcome check ran")

@@ -91,15 +91,13 @@ def parse_baseline_params(baseline: str | None, items: list[str]) -> dict:
 def _checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
     """The warpcrowd config stored in a checkpoint, or in an exported policy's ``warpcrowd_io.json`` (None for
     an old checkpoint or an export that recorded none)."""
-    from warpcrowd.checkpoint import load_checkpoint
+    from warpcrowd.checkpoint import load_checkpoint, stored_warpcrowd_cfg
     from warpcrowd.evaluation import _is_torchscript, exported_io
 
     if _is_torchscript(path):
         d = exported_io(path).get("warpcrowd_cfg")
     else:
-        state = load_checkpoint(path, map_location="cpu", required_keys=("actor_state_dict",))
-        infos = state.get("infos") if isinstance(state.get("infos"), dict) else {}
-        d = infos.get("warpcrowd_cfg")
+        d = stored_warpcrowd_cfg(load_checkpoint(path, map_location="cpu", required_keys=("actor_state_dict",)))
     if not isinstance(d, dict):
         return None
     try:

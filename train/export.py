@@ -30,15 +30,13 @@ def main(argv=None):
     args = p.parse_args(argv)
     import torch
 
-    from warpcrowd.checkpoint import load_checkpoint
+    from warpcrowd.checkpoint import load_checkpoint, stored_warpcrowd_cfg
     from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
     from warpcrowd.evaluation import load_policy
     from warpcrowd.policy import export_policy, onnx_actions
     from warpcrowd.task import WarpCrowdEnv
 
-    state = load_checkpoint(args.checkpoint)              # fail early, clearly, on a bad file
-    infos = state.get("infos") if isinstance(state.get("infos"), dict) else {}
-    trained_cfg = infos.get("warpcrowd_cfg") if isinstance(infos.get("warpcrowd_cfg"), dict) else None
+    trained_cfg = stored_warpcrowd_cfg(load_checkpoint(args.checkpoint))   # fails early, clearly, on a bad file
     env = WarpCrowdEnv(WarpCrowdConfig(num_envs=1, device="cpu", scene=SceneConfig(num_layouts=2),
                                        crowd=CrowdConfig(max_pedestrians=8)))
     policy = load_policy(args.checkpoint, env)

@@ -210,6 +210,14 @@ def check_optimizer_state(optimizer: torch.optim.Optimizer, opt_state: Mapping[s
 # ------------------------------------------------------------------------------------------ warm start
 
 
+def stored_warpcrowd_cfg(state: Mapping[str, Any]) -> dict | None:
+    """The run's ``WarpCrowdConfig.to_dict()`` that :class:`WarpCrowdRunner` keeps in a checkpoint's
+    ``infos["warpcrowd_cfg"]`` (None for a checkpoint without one)."""
+    infos = state.get("infos")
+    d = infos.get("warpcrowd_cfg") if isinstance(infos, dict) else None
+    return d if isinstance(d, dict) else None
+
+
 def camera_names(warpcrowd_cfg: Mapping[str, Any] | None) -> tuple[list[str], int]:
     """(camera names in channel order, history K) of a config dict (``to_dict()``; defaults if absent)."""
     cam = (warpcrowd_cfg or {}).get("camera", {}) if isinstance(warpcrowd_cfg, Mapping) else {}
@@ -308,8 +316,7 @@ class WarpCrowdRunner(OnPolicyRunner):
         ``rear``, see :func:`widen_camera_channels`); everything else must have the same shape.
         """
         loaded = load_checkpoint(path, map_location=map_location, required_keys=("actor_state_dict", "critic_state_dict"))
-        infos = loaded.get("infos") or {}
-        old_cams, old_k = camera_names(infos.get("warpcrowd_cfg") if isinstance(infos, dict) else None)
+        old_cams, old_k = camera_names(stored_warpcrowd_cfg(loaded))
         new_cams, new_k = camera_names(self.warpcrowd_cfg)
         if old_k != new_k:
             raise CheckpointError(f"checkpoint {os.fspath(path)!r}: depth history {old_k} frames, this run has {new_k}")

@@ -139,7 +139,7 @@ def load_policy(checkpoint_path: str | os.PathLike, env) -> Callable[[TensorDict
     ``warpcrowd.policy.export_policy``, with its ``warpcrowd_io.json``) is accepted too. Every failure is a
     :class:`~warpcrowd.checkpoint.CheckpointError` naming the file.
     """
-    from warpcrowd.checkpoint import CheckpointError, check_state_dict, load_checkpoint
+    from warpcrowd.checkpoint import CheckpointError, check_state_dict, load_checkpoint, stored_warpcrowd_cfg
     from warpcrowd.config import TrainConfig
     from warpcrowd.policy import build_actor, make_runner_cfg
 
@@ -151,7 +151,7 @@ def load_policy(checkpoint_path: str | os.PathLike, env) -> Callable[[TensorDict
     infos = state.get("infos") if isinstance(state.get("infos"), dict) else {}
     runner_cfg = infos.get("runner_cfg")
     if not isinstance(runner_cfg, dict) or "actor" not in runner_cfg:
-        train = (infos.get("warpcrowd_cfg") or {}).get("train") if isinstance(infos.get("warpcrowd_cfg"), dict) else None
+        train = (stored_warpcrowd_cfg(state) or {}).get("train")
         try:
             runner_cfg = make_runner_cfg(TrainConfig(**train) if isinstance(train, dict) else TrainConfig())
         except (TypeError, ValueError) as e:
