@@ -405,6 +405,8 @@ def test_follow_reaches_the_goal_in_an_empty_hallway():
         assert r["blind_motion_rate"] < 0.05             # the follower drives where its camera looks
         # ... and along the path
         assert abs(r["look_minus_motion_deg"]) < 5.0 and abs(r["motion_minus_path_deg"]) < 10.0
+        # ... on it (the default crowd keeps right, so the side toward it is the right: minus the left offset)
+        assert abs(r["path_offset_m"]) < 0.1 and r["offset_to_traffic_side_m"] == -r["path_offset_m"]
 
 
 def test_shielded_follow_still_arrives_in_an_empty_hallway_and_reports_its_shield_rate():
@@ -497,6 +499,27 @@ def test_look_angles_against_motion_and_path_on_constructed_inputs():
                            np.radians([170.0]), np.zeros(1), CameraRig(CameraConfig()))
     assert w["look_minus_motion"] == pytest.approx(-20.0)
     assert ev.look_angles_deg(vel * 0.0, yaw, tangent, CameraRig(CameraConfig()))["look_minus_motion"] is None
+
+
+def test_path_offset_is_signed_left_of_the_path_on_constructed_inputs():
+    """The same L-shaped path: east of the corner left is +y, north of it left is -x; the summary counts the
+    trials that kept to the crowd's side (right-hand traffic: a negative, rightward offset)."""
+    path = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 2.0]])
+    xy = np.array([[0.5, 0.1], [1.5, -0.2], [2.3, 1.0], [1.6, 1.5], [2.0, 1.8]])
+    np.testing.assert_allclose(ev.path_offset_m(xy, path), [0.1, -0.2, -0.3, 0.4, 0.0], atol=1e-12)
+    np.testing.assert_allclose(ev.path_offset_m(xy, path[::-1]), [-0.1, 0.2, 0.3, -0.4, 0.0], atol=1e-12)
+    assert ev.path_offset_m(xy, path[:1]).tolist() == [0.0] * 5      # no path: no offset
+    base = {"success": True, "reached_goal": True, "time_to_goal_s": 5.0, "timeout": False, "violation": False,
+            "physics_blowup": False, "contact": False, "contacts": 0, "time_in_contact_s": 0.0,
+            "peak_force_N": 0.0, "p95_force_N": None, "impulse_Ns": 0.0, "max_simultaneous_contacts": 0,
+            "region_force_ratio": dict.fromkeys(ev.REGION_NAMES, 0.0), "freezing_rate": 0.0,
+            "path_length_ratio": 1.0, "min_distance_m": None, "intrusion_time_s": 0.0, "jerk_rms_mps3": None,
+            "num_pedestrians": 0, "density_effective_ppm2": 0.0}
+    sides = [(-0.3, 0.3), (-0.1, 0.1), (0.2, -0.2), (None, None)]
+    summ = ev.summarize([{**base, "path_offset_m": a, "offset_to_traffic_side_m": b} for a, b in sides])
+    assert summ["path_offset_median_m"] == pytest.approx(-0.1)
+    assert summ["offset_to_traffic_side_median_m"] == pytest.approx(0.1)
+    assert summ["keeps_traffic_side_rate"] == pytest.approx(2 / 3)
 
 
 def test_hit_part_picks_the_leg_nearest_the_robot(rig_geom):

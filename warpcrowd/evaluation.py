@@ -305,13 +305,11 @@ def _wrap_rad(a: np.ndarray) -> np.ndarray:
 LOOK_ANGLES = ("look_minus_motion", "look_minus_path", "motion_minus_path")   # look_angles_deg's keys
 
 
-def path_tangent_rad(xy: np.ndarray, path_xy: np.ndarray) -> np.ndarray:
-    """(T,) direction [rad] of the path polyline ``path_xy`` (P, 2) at the point of it nearest each robot
-    position ``xy`` (T, 2): the way the A* path runs where the robot is (after the trial, on the host)."""
+def _nearest_on_path(xy: np.ndarray, path_xy: np.ndarray):
+    """For each robot position ``xy`` (T, 2): the index of the nearest segment of the polyline ``path_xy``
+    (P >= 2, first of equals), the point of it nearest, and the segments' vectors (S, 2)."""
     p = np.asarray(path_xy, np.float64).reshape(-1, 2)
     x = np.asarray(xy, np.float64).reshape(-1, 2)
-    if len(p) < 2:
-        return np.zeros(len(x))
     # Not scenes_usd.layout.project_to_polyline + point_at_arclength: at a vertex those give the next segment's
     # direction, and this the nearest segment's (first of equals), for all T positions at once.
     a, d = p[:-1], np.diff(p, axis=0)                                         # segments (S, 2)
@@ -319,7 +317,28 @@ def path_tangent_rad(xy: np.ndarray, path_xy: np.ndarray) -> np.ndarray:
     t = np.clip(((x[:, None, :] - a[None]) * d[None]).sum(-1) / dd, 0.0, 1.0)   # (T, S)
     near = a[None] + t[..., None] * d[None]
     k = np.argmin(((x[:, None, :] - near) ** 2).sum(-1), axis=1)
+    return k, near[np.arange(len(x)), k], d
+
+
+def path_tangent_rad(xy: np.ndarray, path_xy: np.ndarray) -> np.ndarray:
+    """(T,) direction [rad] of the path polyline ``path_xy`` (P, 2) at the point of it nearest each robot
+    position ``xy`` (T, 2): the way the A* path runs where the robot is (after the trial, on the host)."""
+    if len(np.asarray(path_xy).reshape(-1, 2)) < 2:
+        return np.zeros(len(np.asarray(xy).reshape(-1, 2)))
+    k, _, d = _nearest_on_path(xy, path_xy)
     return np.arctan2(d[k, 1], d[k, 0])
+
+
+def path_offset_m(xy: np.ndarray, path_xy: np.ndarray) -> np.ndarray:
+    """(T,) signed distance [m] of each robot position ``xy`` (T, 2) from the path polyline ``path_xy`` (P, 2),
+    left of the path's direction positive: the side of the A* path the robot keeps (zeros without a path)."""
+    x = np.asarray(xy, np.float64).reshape(-1, 2)
+    if len(np.asarray(path_xy).reshape(-1, 2)) < 2:
+        return np.zeros(len(x))
+    k, near, d = _nearest_on_path(x, path_xy)
+    r = x - near
+    side = np.sign(d[k, 0] * r[:, 1] - d[k, 1] * r[:, 0])                     # z of (segment x offset)
+    return side * np.linalg.norm(r, axis=1)
 
 
 def look_angles_deg(vel_xy_world: np.ndarray, yaw_rad: np.ndarray, path_dir_rad: np.ndarray, rig: CameraRig,
@@ -785,6 +804,7 @@ class _EvalContext:
             "blind_motion_rate": float(blind_motion(h["vel_h"][1: e + 1, i], h["pose_h"][1: e + 1, i, 2],
                                                     self.rig).mean()) if e >= 1 else None,
             **{f"{k}_deg": a for k, a in self._look_angles(spec, h, i, e).items()},
+            **self._path_offsets(spec, h, i, e, lane_side),
             "jerk_rms_mps3": jerk_rms,
             "failure_cause": None, "failure_part": None, "hit_part_last_seen_s": None,
             "violation_initiator": None, "robot_approach_mps": None, "person_approach_mps": None,
@@ -811,6 +831,18 @@ class _EvalContext:
         path = ep.path_xy[spec.layout, spec.episode, :int(ep.path_len[spec.layout, spec.episode])]
         pose = h["pose_h"][1: e + 1, i]
         return look_angles_deg(h["vel_h"][1: e + 1, i], pose[:, 2], path_tangent_rad(pose[:, :2], path), self.rig)
+
+    def _path_offsets(self, spec: TrialSpec, h: dict, i: int, e: int, lane_side: float) -> dict:
+        """The side of the A* path the robot keeps: the median over its moving steps of its signed offset
+        (left positive), and the same toward the side the crowd keeps (right-hand traffic: right positive)."""
+        v = h["vel_h"][1: e + 1, i].astype(np.float64)
+        moving = np.linalg.norm(v, axis=1) > BLIND_MOTION_MIN_SPEED_MPS
+        if e < 1 or not moving.any():
+            return {"path_offset_m": None, "offset_to_traffic_side_m": None}
+        ep = self.env.episodes
+        path = ep.path_xy[spec.layout, spec.episode, :int(ep.path_len[spec.layout, spec.episode])]
+        off = float(np.median(path_offset_m(h["pose_h"][1: e + 1, i, :2], path)[moving]))
+        return {"path_offset_m": off, "offset_to_traffic_side_m": -off if lane_side > 0 else off}
 
     def _astar_reference_m(self, spec: TrialSpec) -> float:
         """Arc length of the A* path from the start to where it first enters the goal radius [m]."""
@@ -950,6 +982,11 @@ def summarize(records: Sequence[dict]) -> dict:
         **{f"{k}_median_deg": _median([r.get(f"{k}_deg") for r in records])
            for k in LOOK_ANGLES},
         "path_length_ratio_mean": _mean([r["path_length_ratio"] for r in reached]),
+        "path_offset_median_m": _median([r.get("path_offset_m") for r in records]),
+        "offset_to_traffic_side_median_m": _median([r.get("offset_to_traffic_side_m") for r in records]),
+        # share of the trials (with a value) whose robot kept to the crowd's side of its path
+        "keeps_traffic_side_rate": _mean([None if r.get("offset_to_traffic_side_m") is None
+                                          else float(r["offset_to_traffic_side_m"] > 0.0) for r in records]),
         "min_distance_mean_m": _mean([r["min_distance_m"] for r in records]),
         "intrusion_time_mean_s": _mean([r["intrusion_time_s"] for r in records]),
         "jerk_rms_mean_mps3": _mean([r["jerk_rms_mps3"] for r in records]),
