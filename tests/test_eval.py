@@ -59,10 +59,11 @@ def _load_script(name):
     return mod
 
 
-def _make_env(num_envs=4, max_peds=8, episode_length_s=2.0):
+def _make_env(num_envs=4, max_peds=8, episode_length_s=2.0, lane_offset_m=0.0):
     from warpcrowd.task import WarpCrowdEnv
 
     cfg = WarpCrowdConfig(num_envs=num_envs, device="cpu")
+    cfg.task.lane_offset_m = lane_offset_m
     cfg.crowd.max_pedestrians = max_peds
     cfg.scene.num_layouts = 4
     cfg.scene.layout_seed = 1            # the evaluation hallways (train/eval.py's default)
@@ -407,6 +408,34 @@ def test_follow_reaches_the_goal_in_an_empty_hallway():
         assert abs(r["look_minus_motion_deg"]) < 5.0 and abs(r["motion_minus_path_deg"]) < 10.0
         # ... on it (the default crowd keeps right, so the side toward it is the right: minus the left offset)
         assert abs(r["path_offset_m"]) < 0.1 and r["offset_to_traffic_side_m"] == -r["path_offset_m"]
+
+
+def test_lane_offset_moves_the_robots_path_to_the_crowds_side_and_follow_keeps_it():
+    """task.lane_offset_m=0.3 moves the path the robot is given 0.3 m right of the A* path (left where the crowd
+    keeps left): the path follower, steering on it, reaches the goal, and the evaluation's own path_offset_m,
+    computed from the robot's positions against the A* path, reads the 0.3 m back."""
+    env = _make_env(num_envs=2, max_peds=1, episode_length_s=15.0, lane_offset_m=0.3)
+    specs = [ev.TrialSpec(0, 0.0, 0, 0, 11), ev.TrialSpec(1, 0.0, 1, 3, 12)]
+    for side, sign in (("right", -1.0), ("left", 1.0)):
+        env.cfg.crowd.traffic_side = side
+        recs = ev.evaluate(env, make_baseline("follow", env), specs, progress=False)["trials"]
+        for r in recs:
+            assert r["reached_goal"] and r["traffic_side"] == side, r
+            assert r["path_offset_m"] == pytest.approx(0.3 * sign, abs=0.1), r["path_offset_m"]
+            assert r["offset_to_traffic_side_m"] == pytest.approx(0.3, abs=0.1)
+        # every point of the moved path (what the waypoints, the goal and the progress are read from) lies 0.3 m
+        # from its A* point, on the crowd's side of the A* path (less than 0.3 m from it at a bend's vertex)
+        geom = env.path_geometry
+        rows = geom.rows()
+        moved, astar = geom.world_paths(rows), geom.paths[rows]
+        np.testing.assert_allclose(torch.linalg.norm(moved - astar, dim=-1).numpy(), 0.3, atol=1e-5)
+        off = ev.path_offset_m(moved[0, :int(geom.path_len[rows[0]])].numpy(),
+                               astar[0, :int(geom.path_len[rows[0]])].numpy())
+        assert (off * sign > 0.15).all() and (np.abs(off) < 0.3 + 1e-4).all(), off
+    with pytest.raises(ConfigError, match=r"task.lane_offset_m.*0.6"):
+        cfg = WarpCrowdConfig()
+        cfg.task.lane_offset_m = 0.9
+        cfg.validate()
 
 
 def test_shielded_follow_still_arrives_in_an_empty_hallway_and_reports_its_shield_rate():

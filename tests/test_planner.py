@@ -199,3 +199,16 @@ def test_table_errors(layouts):
     t = build_episode_table(layouts[:2], episodes_per_layout=4, seed=5)
     t2 = build_episode_table(layouts[:2], episodes_per_layout=4, seed=5)
     assert isinstance(t, EpisodeTable) and np.array_equal(t.path_xy, t2.path_xy)
+
+
+def test_path_right_normals_point_right_of_the_path_and_cover_the_padding():
+    """An L path (east, then north) padded with its last point: right of east is -y, right of north is +x, the
+    corner's central difference lies between them, and the padding repeats the last segment's normal."""
+    from warpcrowd.planner import path_right_normals
+
+    path = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [1.0, 2.0], [1.0, 2.0], [1.0, 2.0]],
+                     [[0.0, 0.0]] * 6])
+    nrm = path_right_normals(path, np.array([4, 1]))
+    s = math.sqrt(0.5)
+    np.testing.assert_allclose(nrm[0], [[0, -1], [s, -s], [1, 0], [1, 0], [1, 0], [1, 0]], atol=1e-6)
+    np.testing.assert_allclose(nrm[1], 0.0)                      # a one-point path has no direction

@@ -14,7 +14,8 @@ Actions follow ``kernels/control.py``: for a desired world-frame velocity of spe
     a2 = clip(wrap(theta_d - psi) / (pi / 4), -1, 1)   (turn the camera toward the motion)
 
 Controllers (all steer toward a pure-pursuit target ``LOOKAHEAD_M`` ahead of the robot's projection on the
-episode's A* path, which was planned on the empty map):
+episode's A* path, which was planned on the empty map; with ``task.lane_offset_m`` the path the robot is given,
+``planner.PathGeometry``, runs that far to the crowd's side of it):
 
 * ``follow``: the pure path follower; drives at ``CRUISE_SPEED_MPS`` and ignores people.
 * ``freeze``: ``follow``, but commands a stop (v = 0) whenever any person's footprint (a disc of
@@ -40,6 +41,7 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
+from warpcrowd.planner import PathGeometry
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
 
 CRUISE_SPEED_MPS = 0.8        # below the robot's 1.2 m/s top speed and a pedestrian's 1.34 m/s
@@ -63,63 +65,6 @@ DWA_WALL_WEIGHT = 4.0
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     """Wrap to [-pi, pi) (same formula as ``kernels.geometry.wrap_angle``)."""
     return a - 2.0 * math.pi * torch.floor((a + math.pi) / (2.0 * math.pi))
-
-
-class PathGeometry:
-    """The episodes' A* paths as device tensors, with projection and arc-length lookup (torch, batched).
-
-    ``rows()`` gives each world's current row ``layout * E + episode`` of the episode table (read live from
-    ``env.world``), so the geometry follows auto-resets.
-    """
-
-    def __init__(self, env):
-        ep = env.episodes
-        L, E, Pm, _ = ep.path_xy.shape
-        dev = env.device
-        self.num_episodes = E
-        self.paths = torch.as_tensor(ep.path_xy.reshape(L * E, Pm, 2), dtype=torch.float32, device=dev)
-        self.path_len = torch.as_tensor(ep.path_len.reshape(-1), dtype=torch.long, device=dev)
-        seg = torch.linalg.norm(self.paths[:, 1:] - self.paths[:, :-1], dim=-1)
-        self.cum = torch.cat([torch.zeros(L * E, 1, device=dev), torch.cumsum(seg, dim=1)], dim=1).contiguous()
-        self._layout = wp.to_torch(env.world.world_layout)
-        self._episode = wp.to_torch(env.world.world_episode)
-
-    def rows(self) -> torch.Tensor:
-        return self._layout.long() * self.num_episodes + self._episode.long()
-
-    def total_length(self, rows: torch.Tensor) -> torch.Tensor:
-        return self.cum[rows, -1]
-
-    def goal(self, rows: torch.Tensor) -> torch.Tensor:
-        return self.paths[rows, -1]
-
-    def project(self, xy: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Arc length [m] of the nearest point of each world's path to ``xy`` (N, 2), and the distance [m]."""
-        p = self.paths[rows]
-        a, b = p[:, :-1], p[:, 1:]
-        d = b - a
-        L2 = (d * d).sum(-1)
-        t = (((xy[:, None, :] - a) * d).sum(-1) / L2.clamp(min=1e-12)).clamp(0.0, 1.0)
-        t = torch.where(L2 > 1e-12, t, torch.zeros_like(t))
-        q = a + d * t[..., None]
-        dist = torch.linalg.norm(q - xy[:, None, :], dim=-1)
-        dmin, i = dist.min(dim=1)
-        cum = self.cum[rows]
-        s = cum.gather(1, i[:, None])[:, 0] + t.gather(1, i[:, None])[:, 0] * torch.sqrt(L2.gather(1, i[:, None])[:, 0])
-        return s, dmin
-
-    def point_at(self, rows: torch.Tensor, arcs: torch.Tensor) -> torch.Tensor:
-        """Points (N, K, 2) at arc lengths ``arcs`` (N, K) [m] along each world's path (clamped to its ends)."""
-        cum = self.cum[rows]
-        p = self.paths[rows]
-        arcs = torch.minimum(arcs.clamp(min=0.0), cum[:, -1:])
-        Pm = cum.shape[1]
-        i = (torch.searchsorted(cum, arcs.contiguous(), right=True) - 1).clamp(0, Pm - 2)
-        c0, c1 = cum.gather(1, i), cum.gather(1, i + 1)
-        t = ((arcs - c0) / (c1 - c0).clamp(min=1e-9)).clamp(0.0, 1.0)
-        a = p.gather(1, i[..., None].expand(-1, -1, 2))
-        b = p.gather(1, (i + 1)[..., None].expand(-1, -1, 2))
-        return a + (b - a) * t[..., None]
 
 
 def velocity_to_actions(speed: torch.Tensor, heading: torch.Tensor, yaw: torch.Tensor, v_max: float) -> torch.Tensor:

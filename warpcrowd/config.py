@@ -459,6 +459,9 @@ class TaskConfig(_Validated):
     human_label_cap_m: float = 10.0       # aux target when no human is in view
     wall_label_cap_m: float = 5.0
     episodes_per_layout: int = 32         # cached start/goal/A* paths per hallway
+    # the path the robot is given (waypoints, goal, progress, and the baselines' pursuit) runs this far [m] to the
+    # side of the A* path its crowd keeps to, right in right-hand traffic (planner.PathGeometry); 0 = the A* path
+    lane_offset_m: float = 0.0
     density_levels_ppm2: list[float] = field(default_factory=list)  # eval grid (set by eval)
 
     def validate(self):
@@ -470,6 +473,8 @@ class TaskConfig(_Validated):
         _check("task.human_label_cap_m", self.human_label_cap_m, 0.1, 100.0)
         _check("task.wall_label_cap_m", self.wall_label_cap_m, 0.1, 100.0)
         _check("task.episodes_per_layout", self.episodes_per_layout, 1, 4096, integer=True)
+        # obstacles keep 0.6 m from every route (scenes_usd/generate.py): beyond 0.6 m the path would run into them
+        _check("task.lane_offset_m", self.lane_offset_m, 0.0, 0.6)
 
 
 @dataclass

@@ -50,7 +50,7 @@ from tensordict import TensorDict
 
 from kernels.contact import REGION_NAMES, REGION_PAIN_THRESHOLD_N
 from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
-from warpcrowd.baselines import PathGeometry
+from warpcrowd.planner import PathGeometry
 from warpcrowd.rewards import BLIND_SAFE_SPEED_MPS
 from warpcrowd.sensors import CameraRig, camera_pose, heading_in_view
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M

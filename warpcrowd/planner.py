@@ -1,4 +1,5 @@
-"""Global planner: A* on a hallway's occupancy grid (people ignored) and the per-layout episode table.
+"""Global planner: A* on a hallway's occupancy grid (people ignored), the per-layout episode table, and the
+paths on the device (``PathGeometry``: what the task, the baselines and the evaluation steer and score on).
 
 The table holds, for every layout, ``episodes_per_layout`` start poses, goals ``goal_distance_m`` ahead
 along a route, and the A* path between them resampled to ``path_spacing_m``. It is built once at start-up
@@ -20,6 +21,8 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
+import warp as wp
 
 from scenes_usd.layout import HallwayLayout, point_at_arclength, polyline_length_m
 
@@ -365,3 +368,91 @@ def build_episode_table(layouts: list[HallwayLayout], episodes_per_layout: int =
                         layout_names=[l.name for l in layouts], goal_distance_m=float(goal_distance_m),
                         robot_radius_m=float(robot_radius_m), path_spacing_m=float(path_spacing_m),
                         build_time_s=dt)
+
+
+def path_right_normals(path_xy: np.ndarray, path_len: np.ndarray) -> np.ndarray:
+    """(..., Pm, 2) unit normals pointing right of each path's direction at its points: central differences of
+    the points (one-sided at the ends), the last segment's over the padding; zeros for a one-point path.
+    ``path_xy`` (..., Pm, 2), ``path_len`` (...) the valid points of each path (the episode table's arrays)."""
+    p = np.asarray(path_xy, np.float64)
+    last = np.maximum(np.asarray(path_len).astype(np.int64)[..., None] - 1, 0)   # (..., 1)
+    k = np.arange(p.shape[-2])
+    i0 = np.where(k >= last, np.maximum(last - 1, 0), np.maximum(k - 1, 0))  # the end and the padding: the last segment
+    i1 = np.where(k >= last, last, k + 1)
+    t = np.take_along_axis(p, i1[..., None], -2) - np.take_along_axis(p, i0[..., None], -2)
+    norm = np.linalg.norm(t, axis=-1, keepdims=True)
+    t = np.where(norm > 1e-9, t / np.maximum(norm, 1e-9), 0.0)
+    return np.stack([t[..., 1], -t[..., 0]], -1).astype(np.float32)
+
+
+class PathGeometry:
+    """The episodes' paths as device tensors, with projection and arc-length lookup (torch, batched): the one
+    place the task, the baselines and the evaluation read the path the robot is given.
+
+    ``rows()`` gives each world's current row ``layout * E + episode`` of the episode table (read live from
+    ``env.world``), so the geometry follows auto-resets. With ``task.lane_offset_m`` > 0 every world's path is the
+    A* path moved that far to the side its crowd keeps to (``world_lane_side``: right in right-hand traffic), point
+    by point along the path's right normal: the robot is asked to keep to the lane walking its way (the social norm
+    of passing on the right; Chen, Everett, Liu & How 2017, "Socially aware motion planning with deep reinforcement
+    learning", IROS). Arc lengths stay the A* path's (at a bend the moved path is a little shorter or longer).
+    """
+
+    def __init__(self, env):
+        ep = env.episodes
+        L, E, Pm, _ = ep.path_xy.shape
+        dev = env.device
+        self.num_episodes = E
+        self.paths = torch.as_tensor(ep.path_xy.reshape(L * E, Pm, 2), dtype=torch.float32, device=dev)
+        self.path_len = torch.as_tensor(ep.path_len.reshape(-1), dtype=torch.long, device=dev)
+        seg = torch.linalg.norm(self.paths[:, 1:] - self.paths[:, :-1], dim=-1)
+        self.cum = torch.cat([torch.zeros(L * E, 1, device=dev), torch.cumsum(seg, dim=1)], dim=1).contiguous()
+        self.lane_offset_m = float(env.cfg.task.lane_offset_m)
+        self.right_normals = torch.as_tensor(path_right_normals(ep.path_xy, ep.path_len).reshape(L * E, Pm, 2),
+                                             dtype=torch.float32, device=dev)
+        self._lane_side = wp.to_torch(env.world.world_lane_side)
+        self._layout = wp.to_torch(env.world.world_layout)
+        self._episode = wp.to_torch(env.world.world_episode)
+
+    def rows(self) -> torch.Tensor:
+        return self._layout.long() * self.num_episodes + self._episode.long()
+
+    def world_paths(self, rows: torch.Tensor) -> torch.Tensor:
+        """(N, Pm, 2) each world's path [m]: the A* path of its row, moved to its crowd's side by the lane offset."""
+        p = self.paths[rows]
+        if self.lane_offset_m == 0.0:
+            return p
+        return p + self.right_normals[rows] * (self.lane_offset_m * self._lane_side)[:, None, None]
+
+    def total_length(self, rows: torch.Tensor) -> torch.Tensor:
+        return self.cum[rows, -1]
+
+    def goal(self, rows: torch.Tensor) -> torch.Tensor:
+        return self.world_paths(rows)[:, -1]
+
+    def project(self, xy: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Arc length [m] of the nearest point of each world's path to ``xy`` (N, 2), and the distance [m]."""
+        p = self.world_paths(rows)
+        a, b = p[:, :-1], p[:, 1:]
+        d = b - a
+        L2 = (d * d).sum(-1)
+        t = (((xy[:, None, :] - a) * d).sum(-1) / L2.clamp(min=1e-12)).clamp(0.0, 1.0)
+        t = torch.where(L2 > 1e-12, t, torch.zeros_like(t))
+        q = a + d * t[..., None]
+        dist = torch.linalg.norm(q - xy[:, None, :], dim=-1)
+        dmin, i = dist.min(dim=1)
+        cum = self.cum[rows]
+        s = cum.gather(1, i[:, None])[:, 0] + t.gather(1, i[:, None])[:, 0] * torch.sqrt(L2.gather(1, i[:, None])[:, 0])
+        return s, dmin
+
+    def point_at(self, rows: torch.Tensor, arcs: torch.Tensor) -> torch.Tensor:
+        """Points (N, K, 2) at arc lengths ``arcs`` (N, K) [m] along each world's path (clamped to its ends)."""
+        cum = self.cum[rows]
+        p = self.world_paths(rows)
+        arcs = torch.minimum(arcs.clamp(min=0.0), cum[:, -1:])
+        Pm = cum.shape[1]
+        i = (torch.searchsorted(cum, arcs.contiguous(), right=True) - 1).clamp(0, Pm - 2)
+        c0, c1 = cum.gather(1, i), cum.gather(1, i + 1)
+        t = ((arcs - c0) / (c1 - c0).clamp(min=1e-9)).clamp(0.0, 1.0)
+        a = p.gather(1, i[..., None].expand(-1, -1, 2))
+        b = p.gather(1, (i + 1)[..., None].expand(-1, -1, 2))
+        return a + (b - a) * t[..., None]

@@ -37,7 +37,7 @@ from warpcrowd import rewards as reward_terms
 from warpcrowd.config import WarpCrowdConfig
 from warpcrowd.constraint import ViolationMultiplier
 from warpcrowd.device import resolve_device
-from warpcrowd.planner import build_episode_table
+from warpcrowd.planner import PathGeometry, build_episode_table
 from warpcrowd.sensors import AuxLabels, DepthSensor
 from warpcrowd.shield import SeparationShield
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M, CrowdWorld
@@ -110,12 +110,8 @@ class WarpCrowdEnv(VecEnv):
         self._robot_body_idx = wp.to_torch(self.world.robot_body).long()       # static body indices
         self._ped_first_body_idx = wp.to_torch(self.world.ped_first_body).long()
         self._ped_xy = torch.zeros((N, cfg.crowd.max_pedestrians, 2), device=dev)
-        L, E, Pm, _ = self.episodes.path_xy.shape
-        self._paths = torch.as_tensor(self.episodes.path_xy.reshape(L * E, Pm, 2), device=dev, dtype=torch.float32)
-        self._path_len = torch.as_tensor(self.episodes.path_len.reshape(-1), device=dev, dtype=torch.long)
-        seg = torch.linalg.norm(self._paths[:, 1:] - self._paths[:, :-1], dim=-1)
-        self._path_cum = torch.cat([torch.zeros(L * E, 1, device=dev), torch.cumsum(seg, dim=1)], dim=1)
-        self._num_episodes = E
+        self.path_geometry = PathGeometry(self)           # the path the robot is given (task.lane_offset_m)
+        self._num_episodes = self.path_geometry.num_episodes
         self.episode_length_buf = torch.zeros(N, dtype=torch.long, device=dev)
         self.path_idx = torch.zeros(N, dtype=torch.long, device=dev)
         self.progress_m = torch.zeros(N, device=dev)
@@ -210,13 +206,13 @@ class WarpCrowdEnv(VecEnv):
     # ------------------------------------------------------------------ path geometry
     def _path_progress(self, xy: torch.Tensor):
         """Nearest path point (index, arc length [m]) and distance to the path [m] for every world."""
-        path = self._paths[self._episode_row]                        # (N, Pm, 2)
-        n = self._path_len[self._episode_row]
+        path = self.path_geometry.world_paths(self._episode_row)     # (N, Pm, 2)
+        n = self.path_geometry.path_len[self._episode_row]
         d = torch.linalg.norm(path - xy[:, None, :], dim=-1)
         valid = torch.arange(path.shape[1], device=self.device)[None, :] < n[:, None]
         d = torch.where(valid, d, torch.full_like(d, 1e6))
         dist, idx = d.min(dim=1)
-        s = self._path_cum[self._episode_row].gather(1, idx[:, None])[:, 0]
+        s = self.path_geometry.cum[self._episode_row].gather(1, idx[:, None])[:, 0]
         return idx, s, dist, path, n
 
     def start_ramp_factor(self) -> torch.Tensor:
@@ -363,7 +359,7 @@ class WarpCrowdEnv(VecEnv):
         state = torch.cat([to_robot(vel[:, :2]), vel[:, 2:3], self.prev_actions, gd, g / gd.clamp(min=1e-6)], 1)
         # waypoints: path points at arc length s + k * spacing, k = 1..W
         W = cfg.task.num_waypoints
-        cum = self._path_cum[self._episode_row]
+        cum = self.path_geometry.cum[self._episode_row]
         targets = s[:, None] + cfg.task.waypoint_spacing_m * torch.arange(1, W + 1, device=self.device)[None, :]
         last = (n - 1)[:, None]
         targets = torch.minimum(targets, cum.gather(1, last))
