@@ -160,3 +160,30 @@ def test_bad_checkpoint_flag_is_one_line_and_status_2(tmp_path, capsys, flag):
         run_main(lambda: main(COMMON + ["--max_iterations", "1", flag, str(bad), "--log_dir", str(tmp_path / "run")]))
     err = capsys.readouterr().err
     assert e.value.code == 2 and err.startswith("error: checkpoint") and "notes.pt" in err
+
+
+def test_a_checkpoint_directory_resolves_to_its_newest_model_and_an_empty_one_is_refused(tmp_path):
+    """``--checkpoint checkpoints/NAME`` (a directory): its highest model_N.pt by N, not by name (model_9 <
+    model_50), else its policy.pt; a directory with neither, or a missing path, is an error naming it."""
+    from warpcrowd.checkpoint import CheckpointError, resolve_policy_path
+
+    run = tmp_path / "run"
+    run.mkdir()
+    for n in (9, 50, 10):
+        (run / f"model_{n}.pt").write_bytes(b"x")
+    (run / "policy.pt").write_bytes(b"x")
+    (run / "model_best.pt").write_bytes(b"x")                     # not model_<N>.pt: ignored
+    assert resolve_policy_path(run) == str(run / "model_50.pt")
+    assert resolve_policy_path(run / "model_9.pt") == str(run / "model_9.pt")   # a file is taken as given
+    export = tmp_path / "export"
+    export.mkdir()
+    (export / "policy.pt").write_bytes(b"x")
+    assert resolve_policy_path(export) == str(export / "policy.pt")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CheckpointError, match="empty.*no model_N.pt"):
+        resolve_policy_path(tmp_path / "empty")
+    with pytest.raises(CheckpointError, match="nowhere.*no such file or directory"):
+        resolve_policy_path(tmp_path / "nowhere")
+    # the shipped directory, as the README gives it
+    root = os.path.join(os.path.dirname(__file__), "..")
+    assert resolve_policy_path(os.path.join(root, "checkpoints", "h200_5m_look_tied")).endswith("model_50.pt")

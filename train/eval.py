@@ -45,7 +45,8 @@ def parse(argv=None):
     add_common_args(p, num_envs_default=None)
     p.set_defaults(layout_seed=EVAL_LAYOUT_SEED)
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--checkpoint", type=str, help="warpcrowd checkpoint (model_<it>.pt) or exported policy.pt")
+    src.add_argument("--checkpoint", type=str, help="warpcrowd checkpoint (model_<it>.pt), exported policy.pt, or a "
+                     "directory of them such as checkpoints/h200_5m_look_tied (its newest model_<it>.pt)")
     src.add_argument("--baseline", type=str, choices=BASELINES,
                      help="reference controller instead of a policy (warpcrowd/baselines.py)")
     p.add_argument("--baseline_param", type=str, action="append", default=[], metavar="KEY=VALUE",
@@ -150,8 +151,13 @@ def main(argv=None):
     git_commit, git_dirty = code_state()              # read at the start: a commit made while it runs is not its code
     if args.trials < 1:
         raise ConfigError(f"--trials={args.trials} is out of range; allowed >= 1")
-    if args.checkpoint is not None and not os.path.isfile(args.checkpoint):
-        raise ConfigError(f"--checkpoint {args.checkpoint!r}: no such file")
+    if args.checkpoint is not None:                   # a file, or a directory of checkpoints/ (its model_N.pt)
+        from warpcrowd.checkpoint import CheckpointError, resolve_policy_path
+
+        try:
+            args.checkpoint = resolve_policy_path(args.checkpoint)
+        except CheckpointError as e:
+            raise ConfigError(f"--checkpoint: {e}") from None
     bparams = parse_baseline_params(args.baseline, args.baseline_param)
     if args.mirror and args.baseline is not None:
         raise ConfigError(MIRROR_NEEDS_CHECKPOINT)

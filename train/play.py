@@ -86,10 +86,12 @@ def _check_args(args, have_policy: bool):
     if not have_policy and args.checkpoint is None and args.baseline is None:
         raise PlayError(f"give a policy: --checkpoint PATH or --baseline NAME ({', '.join(BASELINE_NAMES)})")
     if args.checkpoint is not None:
-        if not os.path.exists(args.checkpoint):
-            raise PlayError(f"--checkpoint {args.checkpoint!r}: no such file")
-        if not os.path.isfile(args.checkpoint):
-            raise PlayError(f"--checkpoint {args.checkpoint!r} is not a file")
+        from warpcrowd.checkpoint import CheckpointError, resolve_policy_path
+
+        try:                                    # a file, or a directory of checkpoints/ (its newest model_N.pt)
+            args.checkpoint = resolve_policy_path(args.checkpoint)
+        except CheckpointError as e:
+            raise PlayError(f"--checkpoint: {e}") from None
         if importlib.util.find_spec("warpcrowd.evaluation") is None:
             raise PlayError("--checkpoint needs warpcrowd/evaluation.py (load_policy), which this checkout lacks")
     if args.baseline is not None:

@@ -119,6 +119,24 @@ def save_checkpoint_atomic(runner_or_state: OnPolicyRunner | dict, path: str | o
 # ---------------------------------------------------------------------------------------------- load
 
 
+def resolve_policy_path(path: str | os.PathLike) -> str:
+    """The policy file ``path`` names: a file as it is; for a directory such as ``checkpoints/h200_5m_look_tied``
+    its rsl-rl checkpoint (the highest N of ``model_N.pt``), else its TorchScript export ``policy.pt``. Raises
+    :class:`CheckpointError` naming the path when there is neither."""
+    path = os.fspath(path)
+    if os.path.isfile(path):
+        return path
+    if not os.path.isdir(path):
+        raise CheckpointError(f"checkpoint {path!r}: no such file or directory")
+    runs = [(int(m.group(1)), f) for f in os.listdir(path) if (m := re.fullmatch(r"model_(\d+)\.pt", f))]
+    if runs:
+        return os.path.join(path, max(runs)[1])
+    if os.path.isfile(os.path.join(path, "policy.pt")):
+        return os.path.join(path, "policy.pt")
+    raise CheckpointError(f"checkpoint directory {path!r} holds no model_N.pt (rsl-rl checkpoint) and no policy.pt "
+                          "(TorchScript export)")
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | None = None,
                     required_keys: Iterable[str] = REQUIRED_KEYS) -> dict:
     """``torch.load(path, weights_only=True)`` with every failure turned into a :class:`CheckpointError`.
