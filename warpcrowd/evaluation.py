@@ -824,31 +824,30 @@ class _EvalContext:
             rec["violation_sector"] = fa["bearing"]["sector"]
         return rec
 
+    def _astar_path(self, spec: TrialSpec) -> np.ndarray:
+        """(P, 2) the trial's A* path (the episode table's, not moved by ``task.lane_offset_m``) [m]."""
+        ep = self.env.episodes
+        return ep.path_xy[spec.layout, spec.episode, :int(ep.path_len[spec.layout, spec.episode])]
+
     def _look_angles(self, spec: TrialSpec, h: dict, i: int, e: int) -> dict:
         if e < 1:
             return dict.fromkeys(LOOK_ANGLES)
-        ep = self.env.episodes
-        path = ep.path_xy[spec.layout, spec.episode, :int(ep.path_len[spec.layout, spec.episode])]
+        path = self._astar_path(spec)
         pose = h["pose_h"][1: e + 1, i]
         return look_angles_deg(h["vel_h"][1: e + 1, i], pose[:, 2], path_tangent_rad(pose[:, :2], path), self.rig)
 
     def _path_offsets(self, spec: TrialSpec, h: dict, i: int, e: int, lane_side: float) -> dict:
         """The side of the A* path the robot keeps: the median over its moving steps of its signed offset
         (left positive), and the same toward the side the crowd keeps (right-hand traffic: right positive)."""
-        v = h["vel_h"][1: e + 1, i].astype(np.float64)
-        moving = np.linalg.norm(v, axis=1) > BLIND_MOTION_MIN_SPEED_MPS
-        if e < 1 or not moving.any():
+        moving = np.linalg.norm(h["vel_h"][1: e + 1, i].astype(np.float64), axis=1) > BLIND_MOTION_MIN_SPEED_MPS
+        if not moving.any():                          # also e < 1: no steps
             return {"path_offset_m": None, "offset_to_traffic_side_m": None}
-        ep = self.env.episodes
-        path = ep.path_xy[spec.layout, spec.episode, :int(ep.path_len[spec.layout, spec.episode])]
-        off = float(np.median(path_offset_m(h["pose_h"][1: e + 1, i, :2], path)[moving]))
+        off = float(np.median(path_offset_m(h["pose_h"][1: e + 1, i, :2], self._astar_path(spec))[moving]))
         return {"path_offset_m": off, "offset_to_traffic_side_m": -off if lane_side > 0 else off}
 
     def _astar_reference_m(self, spec: TrialSpec) -> float:
         """Arc length of the A* path from the start to where it first enters the goal radius [m]."""
-        ep = self.env.episodes
-        n = int(ep.path_len[spec.layout, spec.episode])
-        p = ep.path_xy[spec.layout, spec.episode, :n].astype(np.float64)
+        p = self._astar_path(spec).astype(np.float64)
         g = p[-1]
         seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(seg)])
