@@ -10,6 +10,7 @@
 #   EXTRA="--set k=v ..." is passed to every run; DEVICE and TRIALS change the device and trial count (a CPU check).
 set -u
 dest=$1; seeds=$2; shift 2
+mkdir -p "$dest"
 out=/tmp/warpcrowd_eval_seeds; rm -rf "$out"; mkdir -p "$out"
 run() {  # run METHOD SEED
   local m=$1 s=$2 name src
