@@ -438,6 +438,27 @@ def test_lane_offset_moves_the_robots_path_to_the_crowds_side_and_follow_keeps_i
         cfg.validate()
 
 
+def test_path_tolerance_sets_where_the_path_deviation_cost_starts_in_the_task():
+    """The task's step charges reward.path_deviation on the distance from the path it gives the robot beyond
+    task.path_tolerance_m: a robot that starts on the A* path, 0.3 m from its moved path, pays nothing with the
+    default 0.5 m band and 0.1 per metre of the whole distance with none."""
+    env = _make_env(num_envs=2, max_peds=1, episode_length_s=15.0, lane_offset_m=0.3)
+    trials = (np.array([0, 1]), np.array([0, 3]), np.array([11, 12]), np.zeros(2, np.float32))
+    charged = {}
+    for tol in (0.5, 0.0):
+        env.cfg.task.path_tolerance_m = tol
+        env.reset_trials(*trials)
+        start = env._path_progress(env.robot_pose()[0][:, :2])[2]
+        assert (start > 0.25).all(), start        # the start lies on the A* path, not on the moved one
+        before = env._reward_sum["path_deviation"].clone()
+        env.step(torch.zeros(2, 3))
+        dist = env._path_progress(env.robot_pose()[0][:, :2])[2]
+        charged[tol] = float(env._reward_sum["path_deviation"] - before)
+        assert charged[tol] == pytest.approx(float((-0.1 * (dist - tol).clamp(min=0.0)).mean()), abs=1e-6)
+    assert charged[0.5] == 0.0 and charged[0.0] < -0.025, charged
+
+
+
 def test_shielded_follow_still_arrives_in_an_empty_hallway_and_reports_its_shield_rate():
     """The separation shield only ever scales the command down: behind it the follower reaches the same goals
     no sooner, and each trial reports the share of its steps the shield scaled."""

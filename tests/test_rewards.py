@@ -93,3 +93,29 @@ def test_blind_motion_term_is_the_excess_over_the_safe_speed():
     torch.testing.assert_close(total, torch.tensor([0.0, 0.0, -0.5 * (1.0 - rewards.BLIND_SAFE_SPEED_MPS)]))
     with pytest.raises(ConfigError, match="reward.blind_motion"):
         RewardConfig(blind_motion=0.5).validate()
+
+
+def test_path_deviation_counts_the_distance_beyond_the_tolerance():
+    """rewards.path_deviation: zero within task.path_tolerance_m of the path, then metre for metre (hand-computed)."""
+    from warpcrowd.config import TaskConfig
+
+    dist = torch.tensor([0.0, 0.3, 0.9])
+
+    def cost(**tol):
+        z = torch.zeros(3)
+        ctx = rewards.StepContext(z, dist, z, z.bool(), z.bool(), torch.zeros(3, 3), torch.zeros(3, 3), **tol)
+        cfg = RewardConfig(**{f: 0.0 for f in ("progress", "disturbance", "violation", "goal", "time",
+                                               "action_rate")}, path_deviation=-1.0)
+        return rewards.compute(cfg, ctx)[0]
+
+    torch.testing.assert_close(cost(), torch.tensor([0.0, 0.0, -0.4]))               # the default 0.5 m
+    assert TaskConfig().path_tolerance_m == 0.5
+    torch.testing.assert_close(cost(path_tolerance_m=0.2), torch.tensor([0.0, -0.1, -0.7]))
+    torch.testing.assert_close(cost(path_tolerance_m=0.0), -dist)
+
+
+def test_path_tolerance_is_validated_by_name():
+    from warpcrowd.config import TaskConfig
+
+    with pytest.raises(ConfigError, match="task.path_tolerance_m"):
+        TaskConfig(path_tolerance_m=-0.1).validate()

@@ -462,6 +462,9 @@ class TaskConfig(_Validated):
     # the path the robot is given (waypoints, goal, progress, and the baselines' pursuit) runs this far [m] to the
     # side of the A* path its crowd keeps to, right in right-hand traffic (planner.PathGeometry); 0 = the A* path
     lane_offset_m: float = 0.0
+    # the path-deviation cost counts the distance [m] from that path beyond this (rewards.path_deviation): detours
+    # around people within it are free. Below lane_offset_m it is what asks the robot to keep to the moved path
+    path_tolerance_m: float = 0.5
     density_levels_ppm2: list[float] = field(default_factory=list)  # eval grid (set by eval)
 
     def validate(self):
@@ -475,6 +478,7 @@ class TaskConfig(_Validated):
         _check("task.episodes_per_layout", self.episodes_per_layout, 1, 4096, integer=True)
         # obstacles keep 0.6 m from every route (scenes_usd/generate.py): beyond 0.6 m the path would run into them
         _check("task.lane_offset_m", self.lane_offset_m, 0.0, 0.6)
+        _check("task.path_tolerance_m", self.path_tolerance_m, 0.0, 5.0)
 
 
 @dataclass

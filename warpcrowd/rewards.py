@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
+from warpcrowd.config import TaskConfig
 from warpcrowd.sensors import heading_in_view
 
 # The approach term: people whose footprint is within APPROACH_GAP_M of the robot's rim count as about to be
@@ -42,6 +43,7 @@ class StepContext:
                                                    # APPROACH_GAP_M [m/s] (closing_speed); only when needed
     blind_speed_mps: torch.Tensor | None = None    # (N,) robot speed if it moves where no camera looks, else 0
                                                    # [m/s] (blind_speed); only when needed
+    path_tolerance_m: float = TaskConfig.path_tolerance_m  # distances from the path up to this are free [m]
 
 
 def progress(c: StepContext):
@@ -50,8 +52,9 @@ def progress(c: StepContext):
 
 
 def path_deviation(c: StepContext):
-    """Distance from the path beyond a 0.5 m corridor [m] (crowds force detours; small ones are free)."""
-    return (c.path_distance_m - 0.5).clamp(min=0.0)
+    """Distance from the path beyond ``task.path_tolerance_m`` (0.5 m) [m] (crowds force detours; small ones are
+    free)."""
+    return (c.path_distance_m - c.path_tolerance_m).clamp(min=0.0)
 
 
 def disturbance(c: StepContext):

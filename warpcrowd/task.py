@@ -265,7 +265,8 @@ class WarpCrowdEnv(VecEnv):
         ctx = reward_terms.StepContext(progress_delta_m=(s - self.progress_m).clamp(-1.0, 1.0), path_distance_m=dev_m,
                                        force_ratio=ratio, violation=violation, reached=reached,
                                        actions=self.actions, prev_actions=self.prev_actions,
-                                       closing_speed_mps=closing, blind_speed_mps=blind)
+                                       closing_speed_mps=closing, blind_speed_mps=blind,
+                                       path_tolerance_m=cfg.task.path_tolerance_m)
         rew, terms = reward_terms.compute(cfg.reward, ctx)
         if self.constraint.enabled:
             terms["violation_multiplier"] = self.constraint.penalty(violation)
