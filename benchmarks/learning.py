@@ -4,8 +4,11 @@
         --json benchmarks/results/learning_cpu.json
 
 Both policies are rolled out for ``--eval_steps`` control steps in the same worlds (same seed); reported
-are the mean return of finished episodes, the goal rate (episodes that reached the goal / finished) and the
-blind-motion rate (moving steps, faster than 0.2 m/s, in a direction no camera sees / moving steps). ``--set``
+are the mean return of finished episodes, the goal rate (episodes that reached the goal / finished), the
+blind-motion rate (moving steps, faster than 0.2 m/s, in a direction no camera sees / moving steps) and the
+median over the moving steps of the robot's signed distance from its episode's A* path (left positive, as the
+evaluation's ``path_offset_m``): with ``--set task.lane_offset_m=0.4`` a robot on the moved path reads -0.4 m in a
+right-hand crowd. ``--set``
 changes any config field, e.g. ``--set reward.blind_motion=-0.2`` to see what a reward term teaches.
 """
 
@@ -24,10 +27,14 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 def rollout(env, policy, steps):
     import torch
 
+    import numpy as np
+
+    from warpcrowd.evaluation import path_offset_m
     from warpcrowd.rewards import BLIND_SAFE_SPEED_MPS, blind_speed
 
     ret = torch.zeros(env.num_envs, device=env.device)
-    returns, reached, violations = [], 0, 0
+    returns, reached, violations, offsets = [], 0, 0, []
+    geom = env.path_geometry
     moving = blind = torch.zeros((), dtype=torch.long, device=env.device)   # counted on the device, read once
     cam_yaw = torch.tensor(env.depth.rig.yaw_offsets_rad, device=env.device)
     obs = env.get_observations()
@@ -39,6 +46,10 @@ def rollout(env, policy, steps):
             moving = moving + (torch.linalg.norm(vel[:, :2], dim=-1) > BLIND_SAFE_SPEED_MPS).sum()
             blind = blind + (blind_speed(vel[:, :2], pose[:, 2], cam_yaw, 0.5 * env.depth.rig.hfov_rad)
                              > BLIND_SAFE_SPEED_MPS).sum()
+            rows, xy = geom.rows(), pose[:, :2].cpu().numpy()
+            for i in torch.nonzero(torch.linalg.norm(vel[:, :2], dim=-1) > BLIND_SAFE_SPEED_MPS)[:, 0].tolist():
+                n = int(geom.path_len[rows[i]])
+                offsets.append(float(path_offset_m(xy[i], geom.paths[rows[i], :n].cpu().numpy())[0]))
         ret += r
         done = d.bool()
         if done.any():
@@ -48,7 +59,8 @@ def rollout(env, policy, steps):
             ret[done] = 0.0
     n = max(len(returns), 1)
     return {"episodes": len(returns), "mean_return": sum(returns) / n, "goal_rate": reached / n,
-            "violation_rate": violations / n, "blind_motion_rate": int(blind) / max(int(moving), 1)}
+            "violation_rate": violations / n, "blind_motion_rate": int(blind) / max(int(moving), 1),
+            "astar_offset_median_m": float(np.median(offsets)) if offsets else None}
 
 
 def main(argv=None):

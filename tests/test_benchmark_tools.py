@@ -86,12 +86,13 @@ def test_outcome_overlap_against_hand_counts():
     assert (p["a_or_b"], p["a_and_b"]) == (0.75, 0.25)
 
 
-def test_learning_rollout_counts_blind_motion():
+def test_learning_rollout_counts_blind_motion_and_the_side_kept():
     """benchmarks/learning.py's blind-motion rate: 0 driving straight at the camera's axis, most of the steps when
-    told to drive 90 deg right of it (the velocity takes about 1 s at 1.5 m/s^2 to swing out of the view)."""
+    told to drive 90 deg right of it (the velocity takes about 1 s at 1.5 m/s^2 to swing out of the view); and its
+    median offset from the A* path."""
     import torch
 
-    from warpcrowd.config import CrowdConfig, SceneConfig, WarpCrowdConfig
+    from warpcrowd.config import CrowdConfig, SceneConfig, TaskConfig, WarpCrowdConfig
     from warpcrowd.task import WarpCrowdEnv
 
     learning = _load("learning")
@@ -101,3 +102,14 @@ def test_learning_rollout_counts_blind_motion():
     sideways = learning.rollout(env, lambda o: torch.tensor([[1.0, -0.5, 0.0]] * 2), 25)
     assert straight["blind_motion_rate"] == 0.0
     assert sideways["blind_motion_rate"] > 0.6, sideways
+    # the side of the A* path it keeps (left positive): the path follower on it reads 0, on a path moved 0.3 m to
+    # the right-hand crowd's side -0.3 m (the evaluation's path_offset_m reads the same, tests/test_eval.py)
+    from warpcrowd.baselines import make_baseline
+
+    on_path = learning.rollout(env, make_baseline("follow", env), 40)
+    lane = WarpCrowdEnv(WarpCrowdConfig(num_envs=2, device="cpu", scene=SceneConfig(num_layouts=2),
+                                        crowd=CrowdConfig(max_pedestrians=1, density_ppm2=0.0),
+                                        task=TaskConfig(lane_offset_m=0.3)))
+    moved = learning.rollout(lane, make_baseline("follow", lane), 40)
+    assert abs(on_path["astar_offset_median_m"]) < 0.05, on_path
+    assert moved["astar_offset_median_m"] == pytest.approx(-0.3, abs=0.08), moved
