@@ -12,7 +12,7 @@
 #   (EVAL_DEVICE and EVAL_TRIALS change the device and the trial count, e.g. for a CPU check of this script).
 set -u
 dest=$1; limit=$2; file=$3
-mkdir -p "$dest"   # $OUT/a on a lent card does not exist yet; without it the tar at the end fails and the call returns nothing
+mkdir -p "$dest"   # $OUT/a on a lent card does not exist yet; without it the tar at the end fails and the call returns no files
 out=/tmp/warpcrowd_variants; rm -rf "$out"; mkdir -p "$out"
 names=()
 while read -r name flags; do

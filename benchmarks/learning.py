@@ -25,16 +25,16 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def rollout(env, policy, steps):
-    import torch
-
     import numpy as np
+    import torch
 
     from warpcrowd.evaluation import path_offset_m
     from warpcrowd.rewards import BLIND_SAFE_SPEED_MPS, blind_speed
 
     ret = torch.zeros(env.num_envs, device=env.device)
-    returns, reached, violations, offsets = [], 0, 0, []
+    returns, reached, violations = [], 0, 0
     geom = env.path_geometry
+    step_xy, step_rows, step_moving = [], [], []  # kept on the device (no sync per step); offsets at the end
     moving = blind = torch.zeros((), dtype=torch.long, device=env.device)   # counted on the device, read once
     cam_yaw = torch.tensor(env.depth.rig.yaw_offsets_rad, device=env.device)
     obs = env.get_observations()
@@ -43,13 +43,13 @@ def rollout(env, policy, steps):
             a = policy(obs)
             obs, r, d, _ = env.step(a)
             pose, vel = env.robot_pose()         # after the step (a reset world: its first pose, standing)
-            moving = moving + (torch.linalg.norm(vel[:, :2], dim=-1) > BLIND_SAFE_SPEED_MPS).sum()
+            mov = torch.linalg.norm(vel[:, :2], dim=-1) > BLIND_SAFE_SPEED_MPS
+            moving = moving + mov.sum()
             blind = blind + (blind_speed(vel[:, :2], pose[:, 2], cam_yaw, 0.5 * env.depth.rig.hfov_rad)
                              > BLIND_SAFE_SPEED_MPS).sum()
-            rows, xy = geom.rows(), pose[:, :2].cpu().numpy()
-            for i in torch.nonzero(torch.linalg.norm(vel[:, :2], dim=-1) > BLIND_SAFE_SPEED_MPS)[:, 0].tolist():
-                n = int(geom.path_len[rows[i]])
-                offsets.append(float(path_offset_m(xy[i], geom.paths[rows[i], :n].cpu().numpy())[0]))
+            step_xy.append(pose[:, :2])
+            step_rows.append(geom.rows())
+            step_moving.append(mov)
         ret += r
         done = d.bool()
         if done.any():
@@ -57,10 +57,16 @@ def rollout(env, policy, steps):
             reached += int(env.last_reached[done].sum())
             violations += int(env.last_violation[done].sum())
             ret[done] = 0.0
+    # the side of the A* path kept: evaluation.path_offset_m over each episode row's points at once
+    mov = torch.cat(step_moving).cpu().numpy()
+    xy, rows = torch.cat(step_xy).cpu().numpy()[mov], torch.cat(step_rows).cpu().numpy()[mov]
+    offsets = [path_offset_m(xy[rows == r], geom.paths[r, :int(geom.path_len[r])].cpu().numpy())
+               for r in np.unique(rows)]
+    offsets = np.concatenate(offsets) if offsets else np.zeros(0)
     n = max(len(returns), 1)
     return {"episodes": len(returns), "mean_return": sum(returns) / n, "goal_rate": reached / n,
             "violation_rate": violations / n, "blind_motion_rate": int(blind) / max(int(moving), 1),
-            "astar_offset_median_m": float(np.median(offsets)) if offsets else None}
+            "astar_offset_median_m": float(np.median(offsets)) if len(offsets) else None}
 
 
 def main(argv=None):

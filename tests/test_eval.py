@@ -458,7 +458,6 @@ def test_path_tolerance_sets_where_the_path_deviation_cost_starts_in_the_task():
     assert charged[0.5] == 0.0 and charged[0.0] < -0.025, charged
 
 
-
 def test_shielded_follow_still_arrives_in_an_empty_hallway_and_reports_its_shield_rate():
     """The separation shield only ever scales the command down: behind it the follower reaches the same goals
     no sooner, and each trial reports the share of its steps the shield scaled."""
