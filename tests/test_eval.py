@@ -438,6 +438,38 @@ def test_lane_offset_moves_the_robots_path_to_the_crowds_side_and_follow_keeps_i
         cfg.validate()
 
 
+def test_training_log_reports_the_side_of_the_astar_path_the_robot_keeps():
+    """The task logs Episode/offset_to_traffic_side_m: the mean over each finished episode's moving steps of the
+    robot's offset from its A* path, toward the side the crowd keeps. The path follower on a path moved 0.3 m to
+    that side reads about +0.3 in either crowd (the moved path, not the A* one, would read 0; a side taken from the
+    A* path's left would read -0.3 in one of them). The device offset is evaluation.path_offset_m's."""
+    env = _make_env(num_envs=2, max_peds=1, episode_length_s=15.0, lane_offset_m=0.3)
+    geom = env.path_geometry
+    gen = torch.Generator().manual_seed(0)
+    for row in (0, 7):                                # a second implementation: the host one on the same paths
+        rows = torch.full((64,), row, dtype=torch.long)
+        path = geom.paths[row, :int(geom.path_len[row])]
+        xy = path[torch.randint(len(path), (64,), generator=gen)] + 0.8 * (torch.rand(64, 2, generator=gen) - 0.5)
+        np.testing.assert_allclose(geom.astar_offset_m(xy, rows).numpy(),
+                                   ev.path_offset_m(xy.numpy(), path.numpy()), atol=1e-5)
+    trials = (np.array([0, 1]), np.array([0, 3]), np.array([11, 12]), np.zeros(2, np.float32))
+    for side in ("right", "left"):
+        env.cfg.crowd.traffic_side = side
+        policy = make_baseline("follow", env)
+        obs = env.reset_trials(*trials)
+        for _ in range(150):
+            obs, _, dones, extras = env.step(policy(obs))
+            if dones.any():                           # the first finished episodes: in this step's flush or pending
+                log = extras["log"]
+                value = float(log["offset_to_traffic_side_m"]) if log else float(
+                    env._log_sum["offset_to_traffic_side_m"] / env._log_cnt["offset_to_traffic_side_m"])
+                break
+        else:
+            raise AssertionError("no episode finished")
+        assert env.last_reached.any()
+        assert value == pytest.approx(0.3, abs=0.1), (side, value)
+
+
 def test_path_tolerance_sets_where_the_path_deviation_cost_starts_in_the_task():
     """The task's step charges reward.path_deviation on the distance from the path it gives the robot beyond
     task.path_tolerance_m: a robot that starts on the A* path, 0.3 m from its moved path, pays nothing with the

@@ -5,7 +5,9 @@
     python train/run.py --config benchmarks/results/calibration_cpu.json   # crowd from python -m warpcrowd.calibrate
 
 Success looks like: a progress bar with control steps/s and an ETA, TensorBoard logs under
-``--log_dir`` (losses, Episode/success, Episode/goal_reached, Loss/aux, Perf/total_fps, ...; with
+``--log_dir`` (losses, Episode/success, Episode/goal_reached, Episode/offset_to_traffic_side_m (the side of its
+A* path the robot keeps, toward the crowd's side positive: the runs that keep right win, train/RESULTS.md),
+Loss/aux, Perf/total_fps, ...; with
 ``--set constraint.multiplier_lr=2`` also Constraint/multiplier, the Lagrange multiplier on the violation rate),
 ``model_<it>.pt`` checkpoints written atomically, and at the end ``exported/policy.pt`` (TorchScript)
 and ``exported/policy.onnx`` without the auxiliary heads.

@@ -429,9 +429,11 @@ class PathGeometry:
     def goal(self, rows: torch.Tensor) -> torch.Tensor:
         return self.world_paths(rows)[:, -1]
 
-    def project(self, xy: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Arc length [m] of the nearest point of each world's path to ``xy`` (N, 2), and the distance [m]."""
-        p = self.world_paths(rows)
+    @staticmethod
+    def _nearest_segment(p: torch.Tensor, xy: torch.Tensor):
+        """For paths ``p`` (N, Pm, 2) and points ``xy`` (N, 2): the nearest segment's index (N,), the fraction
+        along it (N,), its squared length (N,), its vector (N, 2), the nearest point (N, 2) and the distance (N,).
+        The padding repeats a path's last point: its zero-length segments give that point."""
         a, b = p[:, :-1], p[:, 1:]
         d = b - a
         L2 = (d * d).sum(-1)
@@ -440,9 +442,22 @@ class PathGeometry:
         q = a + d * t[..., None]
         dist = torch.linalg.norm(q - xy[:, None, :], dim=-1)
         dmin, i = dist.min(dim=1)
-        cum = self.cum[rows]
-        s = cum.gather(1, i[:, None])[:, 0] + t.gather(1, i[:, None])[:, 0] * torch.sqrt(L2.gather(1, i[:, None])[:, 0])
+        pick = lambda x: x.gather(1, i.view(-1, *([1] * (x.dim() - 1))).expand(-1, 1, *x.shape[2:]))[:, 0]  # noqa: E731
+        return i, pick(t), pick(L2), pick(d), pick(q), dmin
+
+    def project(self, xy: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Arc length [m] of the nearest point of each world's path to ``xy`` (N, 2), and the distance [m]."""
+        i, t, L2, _, _, dmin = self._nearest_segment(self.world_paths(rows), xy)
+        s = self.cum[rows].gather(1, i[:, None])[:, 0] + t * torch.sqrt(L2)
         return s, dmin
+
+    def astar_offset_m(self, xy: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """(N,) signed distance [m] of each ``xy`` (N, 2) from its row's A* path (not the lane-moved one), left of
+        the path's direction positive: ``evaluation.path_offset_m`` on the device, for the training log."""
+        _, _, _, d, q, dmin = self._nearest_segment(self.paths[rows], xy)
+        r = xy - q
+        side = torch.sign(d[:, 0] * r[:, 1] - d[:, 1] * r[:, 0])
+        return side * dmin
 
     def point_at(self, rows: torch.Tensor, arcs: torch.Tensor) -> torch.Tensor:
         """Points (N, K, 2) at arc lengths ``arcs`` (N, K) [m] along each world's path (clamped to its ends)."""

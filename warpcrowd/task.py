@@ -45,7 +45,10 @@ from warpcrowd.world import PED_FOOTPRINT_RADIUS_M, CrowdWorld
 NUM_NEAREST = 8
 FAR_PERSON_M = 10.0          # "privileged" slots with no person (fewer than NUM_NEAREST): at (x, y) = (10, 10) m
 LOG_KEYS = ("success", "violation", "goal_reached", "timeout", "peak_force_N", "time_to_goal_s",
-            "time_in_contact_s", "impulse_Ns", "density_ppm2", "density_effective_ppm2", "episode_return")
+            "time_in_contact_s", "impulse_Ns", "density_ppm2", "density_effective_ppm2", "episode_return",
+            "offset_to_traffic_side_m")
+# "moving" for the side-of-path log: the steps evaluation's path_offset_m counts (BLIND_MOTION_MIN_SPEED_MPS)
+OFFSET_MIN_SPEED_MPS = reward_terms.BLIND_SAFE_SPEED_MPS
 
 
 def load_layouts(scene_cfg, generate_if_missing: bool = True):
@@ -118,7 +121,8 @@ class WarpCrowdEnv(VecEnv):
         self.prev_actions = torch.zeros((N, 3), device=dev)
         self.actions = torch.zeros((N, 3), device=dev)
         self._pending_actions = torch.zeros((N, 3), device=dev)   # randomization.action_latency_prob
-        self.ep = {k: torch.zeros(N, device=dev) for k in ("return", "peak_force_N", "contact_s", "impulse_Ns")}
+        self.ep = {k: torch.zeros(N, device=dev) for k in ("return", "peak_force_N", "contact_s", "impulse_Ns",
+                                                           "side_offset_sum_m", "moving_steps")}
         self._log_sum = {k: torch.zeros((), device=dev) for k in LOG_KEYS}
         self._log_cnt = {k: torch.zeros((), device=dev) for k in LOG_KEYS}
         self._log_every = cfg.train.num_steps_per_env
@@ -283,6 +287,11 @@ class WarpCrowdEnv(VecEnv):
         self.ep["peak_force_N"] = torch.maximum(self.ep["peak_force_N"], peak)
         self.ep["contact_s"] += (wp.to_torch(w.num_peds_in_contact) > 0).float() * self.step_dt
         self.ep["impulse_Ns"] += wp.to_torch(w.impulse_Ns)
+        # the side of its A* path the robot keeps, toward the crowd's side positive (right in right-hand traffic)
+        moving = (torch.linalg.norm(vel[:, :2], dim=-1) > OFFSET_MIN_SPEED_MPS).float()
+        side = -self.path_geometry.astar_offset_m(pose[:, :2], self._episode_row) * wp.to_torch(w.world_lane_side)
+        self.ep["side_offset_sum_m"] += side * moving
+        self.ep["moving_steps"] += moving
         for k, v in terms.items():
             self._reward_sum[k] += v.mean()
         self._accumulate_log(dones & ~blowup, violation, reached, timeout)
@@ -306,6 +315,12 @@ class WarpCrowdEnv(VecEnv):
         for k, v in vals.items():
             self._log_sum[k] += (v * d).sum()
             self._log_cnt[k] += d.sum()
+        # Episode/offset_to_traffic_side_m: the mean over an episode's moving steps (the evaluation reports the
+        # median), over the finished episodes that moved at all
+        dm = d * (self.ep["moving_steps"] > 0).float()
+        self._log_sum["offset_to_traffic_side_m"] += (dm * self.ep["side_offset_sum_m"]
+                                                      / self.ep["moving_steps"].clamp(min=1.0)).sum()
+        self._log_cnt["offset_to_traffic_side_m"] += dm.sum()
         t = self.episode_length_buf.float() * self.step_dt
         rd = (done & reached).float()
         self._log_sum["time_to_goal_s"] += (t * rd).sum()
