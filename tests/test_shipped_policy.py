@@ -138,13 +138,14 @@ def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
     _assert_same_trials(ours, same_cpu[0])
 
 
-LOOK_TIED_REFERENCE = "benchmarks/results/eval/h200_queue/look_tied_seed0_amd_fam25_cpu360.json"
+LOOK_TIED_REFERENCE = "benchmarks/results/eval/h200_queue/look_tied_seed0_amd_fam25_cpu360.json"   # AVX-512, model 17
+LOOK_TIED_SAME_COMMAND_OTHER_CPUS = ("benchmarks/results/eval/h100_queue/look_tied_seed0_amd_fam25m1_cpu360.json",)  # AVX2
 
 
 def test_look_tied_policy_reproduces_its_committed_table(tmp_path):
-    """The camera-tied policy: its first wave repeats the committed file bit for bit on that kind of CPU
-    (AMD family 25, AVX-512), and on any CPU the same draws with outcomes that differ in few trials and in no
-    direction. Its export records the tie, so eval.py of policy.pt evaluates the same robot as of the
+    """The camera-tied policy: its first wave repeats the committed file made on this kind of CPU bit for bit
+    (AMD family 25 model 17 with AVX-512, or model 1 with AVX2), and on any CPU the same draws with outcomes that
+    differ in few trials and in no direction from the reference file. Its export records the tie, so eval.py of policy.pt evaluates the same robot as of the
     checkpoint (the third action ignored, the camera following the motion)."""
     import importlib.util
     import warnings
@@ -158,15 +159,17 @@ def test_look_tied_policy_reproduces_its_committed_table(tmp_path):
 
     run = _first_wave_here(tmp_path, ["--checkpoint", os.path.join(LOOK_TIED, "model_50.pt")])
     ours, here = run["trials"], run["meta"]["numerics"]
-    meta, committed = _first_wave(LOOK_TIED_REFERENCE)
+    refs = {p: _first_wave(p) for p in (LOOK_TIED_REFERENCE, *LOOK_TIED_SAME_COMMAND_OTHER_CPUS)}
+    committed = refs[LOOK_TIED_REFERENCE][1]
     assert run["meta"]["config"]["robot"]["heading_follows_motion"] is True
     _assert_same_draws(ours, committed)
     _assert_outcomes_agree(ours, committed)
-    if not _made_on_this_kind_of_cpu(meta, here):
-        warnings.warn(f"the look-tied table was made on {meta['numerics']['cpu_id']}, not {here['cpu_id']}: "
+    same_cpu = [trials for meta, trials in refs.values() if _made_on_this_kind_of_cpu(meta, here)]
+    if not same_cpu:
+        warnings.warn(f"no look-tied table was made on {here['cpu_id']} ({here['torch_cpu_capability']}): "
                       "only the outcome check ran")
         return
-    _assert_same_trials(ours, committed)
+    _assert_same_trials(ours, same_cpu[0])
 
 
 def test_path_follower_reproduces_its_committed_table_on_any_cpu(tmp_path):
