@@ -45,8 +45,10 @@ def parse(argv=None):
     add_common_args(p, num_envs_default=None)
     p.set_defaults(layout_seed=EVAL_LAYOUT_SEED)
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--checkpoint", type=str, help="warpcrowd checkpoint (model_<it>.pt), exported policy.pt, or a "
-                     "directory of them such as checkpoints/h200_5m_look_tied (its newest model_<it>.pt)")
+    src.add_argument("--checkpoint", type=str, nargs="+",
+                     help="warpcrowd checkpoint (model_<it>.pt), exported policy.pt, or a directory of them such as "
+                          "checkpoints/h200_5m_look_tied (its newest model_<it>.pt); several: their ensemble, the "
+                          "mean of their actions (warpcrowd.ensemble), evaluated with the first one's config")
     src.add_argument("--baseline", type=str, choices=BASELINES,
                      help="reference controller instead of a policy (warpcrowd/baselines.py)")
     p.add_argument("--baseline_param", type=str, action="append", default=[], metavar="KEY=VALUE",
@@ -138,6 +140,43 @@ def training_differences(trained: WarpCrowdConfig | None, evaluated: WarpCrowdCo
             for sec in DYNAMICS_SECTIONS for key in a[sec] if a[sec][key] != b[sec][key]]
 
 
+def resolve_checkpoints(paths: list[str]) -> list[str]:
+    """``--checkpoint``'s files (a directory: its newest ``model_<it>.pt``); a bad one is a ConfigError naming it."""
+    from warpcrowd.checkpoint import CheckpointError, resolve_policy_path
+
+    out = []
+    for path in paths:
+        try:
+            out.append(resolve_policy_path(path))
+        except CheckpointError as e:
+            raise ConfigError(f"--checkpoint: {e}") from None
+    return out
+
+
+def ensemble_cfg(checkpoints: list[str]) -> WarpCrowdConfig | None:
+    """The first checkpoint's stored config; the others (an ensemble's members) must have been trained in the same
+    dynamics (robot, physics, contact model), else a ConfigError names the settings that differ."""
+    first = _checkpoint_cfg(checkpoints[0])
+    for path in checkpoints[1:]:
+        differences = training_differences(_checkpoint_cfg(path), first) if first is not None else []
+        if differences:
+            raise ConfigError(f"--checkpoint: ensemble member {path!r} was trained in other dynamics than "
+                              f"{checkpoints[0]!r} (member -> first): " + "; ".join(differences))
+    return first
+
+
+def _member_name(path: str) -> str:
+    """A checkpoint's name in the method string: the file, with its folder where the file name is generic."""
+    name = os.path.basename(path)
+    if name.startswith("model_") or name == "policy.pt":
+        name = f"{os.path.basename(os.path.dirname(os.path.abspath(path)))}/{name}"
+    return name
+
+
+def _one_or_list(items: list):
+    return None if not items else items[0] if len(items) == 1 else items
+
+
 def _sha256(path: str) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -151,17 +190,11 @@ def main(argv=None):
     git_commit, git_dirty = code_state()              # read at the start: a commit made while it runs is not its code
     if args.trials < 1:
         raise ConfigError(f"--trials={args.trials} is out of range; allowed >= 1")
-    if args.checkpoint is not None:                   # a file, or a directory of checkpoints/ (its model_N.pt)
-        from warpcrowd.checkpoint import CheckpointError, resolve_policy_path
-
-        try:
-            args.checkpoint = resolve_policy_path(args.checkpoint)
-        except CheckpointError as e:
-            raise ConfigError(f"--checkpoint: {e}") from None
+    checkpoints = resolve_checkpoints(args.checkpoint) if args.checkpoint else []
     bparams = parse_baseline_params(args.baseline, args.baseline_param)
     if args.mirror and args.baseline is not None:
         raise ConfigError(MIRROR_NEEDS_CHECKPOINT)
-    trained = _checkpoint_cfg(args.checkpoint) if args.checkpoint else None
+    trained = ensemble_cfg(checkpoints) if checkpoints else None
     base = protocol_base(trained)
     if args.num_envs is None:
         from warpcrowd.device import resolve_device
@@ -191,9 +224,12 @@ def main(argv=None):
     env = WarpCrowdEnv(cfg)
     cfg.task.density_levels_ppm2 = list(ev.DENSITY_LEVELS_PPM2)
     specs = ev.trial_grid(args.trials, cfg.seed, len(env.layouts), env.episodes.episodes_per_layout)
-    if args.checkpoint:
-        policy = ev.load_policy(args.checkpoint, env)
-        method = f"checkpoint:{os.path.basename(args.checkpoint)}"
+    if checkpoints:
+        from warpcrowd.ensemble import averaged
+
+        policy = averaged([ev.load_policy(path, env) for path in checkpoints])
+        method = (f"checkpoint:{os.path.basename(checkpoints[0])}" if len(checkpoints) == 1
+                  else "ensemble:" + "+".join(map(_member_name, checkpoints)))
     else:
         try:
             policy = make_baseline(args.baseline, env, **bparams)
@@ -231,8 +267,9 @@ def main(argv=None):
             "device": str(env.device), "card": machine_info(str(env.device))[0], "versions": ev.versions(),
             "numerics": numerics_info(),
             "git_commit": git_commit, "git_code_modified": git_dirty,
-            "method": method, "checkpoint": args.checkpoint, "baseline_params": bparams,
-            "checkpoint_sha256": _sha256(args.checkpoint) if args.checkpoint else None,
+            "method": method, "baseline_params": bparams,
+            # one checkpoint: its path and hash; an ensemble: the lists, in the order given
+            "checkpoint": _one_or_list(checkpoints), "checkpoint_sha256": _one_or_list(list(map(_sha256, checkpoints))),
             "seed": cfg.seed, "num_trials": len(specs), "num_envs": cfg.num_envs,
             "density_levels_ppm2": list(ev.DENSITY_LEVELS_PPM2),
             "level_order": list(ev.LEVEL_ORDER),
