@@ -535,6 +535,8 @@ def actor_io(actor: nn.Module) -> dict:
     }
     if getattr(actor, "mirrored", False):       # warpcrowd.mirror.MirroredActor: for a crowd that keeps left
         io["mirrored"] = True
+    if getattr(actor, "ensemble_size", 1) > 1:  # warpcrowd.ensemble.EnsembleActor: the mean of several actors
+        io["ensemble_size"] = int(actor.ensemble_size)
     return io
 
 
