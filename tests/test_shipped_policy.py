@@ -46,7 +46,8 @@ def test_shipped_checkpoint_loads_weights_only_and_runs_on_cpu(folder, iteration
 REFERENCE = "benchmarks/results/eval/policy_h200_5m_cpu360.json"          # the README's table
 SAME_COMMAND_OTHER_CPUS = ("benchmarks/results/eval/policy_h200_5m_amd_cpu360.json",          # AVX2, no numerics
                            "benchmarks/results/eval/policy_h200_5m_amd_avx512_cpu360.json",   # family 26
-                           "benchmarks/results/eval/policy_h200_5m_amd_fam25_cpu360.json")    # family 25
+                           "benchmarks/results/eval/policy_h200_5m_amd_fam25_cpu360.json",    # family 25
+                           "benchmarks/results/eval/policy_h200_5m_amd_fam25m1_cpu360.json")  # family 25 model 1, AVX2
 IDENTITY = ("layout", "episode", "rng_key", "num_pedestrians")           # the trial's draw, not its rollout
 
 
