@@ -20,6 +20,7 @@ import warp as wp
 wp.config.log_level = wp.LOG_WARNING
 
 from warpcrowd.config import ConfigError, CrowdConfig, SceneConfig, WarpCrowdConfig  # noqa: E402
+from warpcrowd import trained as trained_mod  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TIED = os.path.join(ROOT, "checkpoints", "h200_5m_look_tied", "model_50.pt")
@@ -91,6 +92,6 @@ def test_the_ensemble_acts_as_the_mean_of_its_members_and_exports_as_one_file(tm
 
 def test_members_trained_on_another_robot_are_refused_naming_the_setting():
     evaluate = _script("eval")
-    assert evaluate.ensemble_cfg([TIED, TIED_S1]).robot.heading_follows_motion is True    # same robot: accepted
+    assert trained_mod.ensemble_cfg([TIED, TIED_S1]).robot.heading_follows_motion is True    # same robot: accepted
     with pytest.raises(ConfigError, match=r"member .*model_49.pt.* robot.heading_follows_motion False -> True"):
         evaluate.main(["--checkpoint", TIED, PAPER, *SMALL])

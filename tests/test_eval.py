@@ -36,6 +36,7 @@ from warpcrowd.baselines import BASELINES, PathGeometry, make_baseline  # noqa: 
 from warpcrowd.checkpoint import CheckpointError  # noqa: E402
 from warpcrowd.config import CameraConfig, ConfigError, PedestrianBodyConfig, WarpCrowdConfig  # noqa: E402
 from warpcrowd.sensors import CameraRig  # noqa: E402
+from warpcrowd import trained as trained_mod  # noqa: E402
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M, PedestrianGeometry  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -168,16 +169,15 @@ def test_cpu_id_tells_apart_cpus_of_one_model_name(tmp_path):
 def test_training_differences_names_the_dynamics_a_checkpoint_did_not_see():
     """eval.py evaluates in the protocol's physics; where that differs from the checkpoint's training config in
     the dynamics sections it says so, key by key (and stays quiet for the crowd and task the protocol sets)."""
-    evaluate = _load_script("eval")
     trained = WarpCrowdConfig()
     same = copy.deepcopy(trained)
     same.crowd.density_ppm2 = 1.6                       # the protocol's own business: not a difference
-    assert evaluate.training_differences(trained, same) == []
-    assert evaluate.training_differences(None, same) == []
+    assert trained_mod.training_differences(trained, same) == []
+    assert trained_mod.training_differences(None, same) == []
     other = copy.deepcopy(trained)
     other.physics.xpbd_iterations = 2
     other.robot.mass_kg = 50.0
-    assert evaluate.training_differences(trained, other) == ["physics.xpbd_iterations 4 -> 2",
+    assert trained_mod.training_differences(trained, other) == ["physics.xpbd_iterations 4 -> 2",
                                                             "robot.mass_kg 40.0 -> 50.0"]
 
 
@@ -187,15 +187,14 @@ def test_protocol_evaluates_without_the_training_randomisation():
     from warpcrowd.cli import apply_overrides
     from warpcrowd.config import RandomizationConfig
 
-    evaluate = _load_script("eval")
     trained = WarpCrowdConfig()
     trained.robot.mass_kg = 50.0
     trained.randomization = RandomizationConfig(robot_mass_scale=(0.8, 1.25), action_latency_prob=0.2)
-    base = evaluate.protocol_base(trained)
+    base = trained_mod.protocol_base(trained)
     assert base.robot.mass_kg == 50.0 and not base.randomization.enabled
     assert trained.randomization.enabled                                 # the checkpoint's config untouched
-    assert evaluate.protocol_base(None) is None
-    assert evaluate.training_differences(trained, base) == [
+    assert trained_mod.protocol_base(None) is None
+    assert trained_mod.training_differences(trained, base) == [
         "randomization.robot_mass_scale (0.8, 1.25) -> (1.0, 1.0)", "randomization.action_latency_prob 0.2 -> 0.0"]
     apply_overrides(base, ["randomization.traction_scale=[0.5, 1]"])
     assert base.randomization.traction_scale == (0.5, 1.0)
@@ -239,14 +238,14 @@ def test_checkpoint_from_a_one_iteration_run_evaluates(tmp_path, small_env):
     evaluate = _load_script("eval")
     # an export records the run's config (export_policy(trained_cfg=...)): eval.py of the file evaluates it on
     # the robot it was trained for; an export without one gets the defaults
-    assert evaluate._checkpoint_cfg(jit_path) is None
-    tied = evaluate._checkpoint_cfg(ckpt).to_dict()
+    assert trained_mod.checkpoint_cfg(jit_path) is None
+    tied = trained_mod.checkpoint_cfg(ckpt).to_dict()
     tied["robot"]["heading_follows_motion"] = True
     io = dict(actor_io(policy.actor), warpcrowd_cfg=tied)
     torch.jit.save(jit, jit_path, _extra_files={"warpcrowd_io.json": json.dumps(io)})
     assert ev.exported_io(jit_path)["warpcrowd_cfg"]["robot"]["heading_follows_motion"] is True
-    assert evaluate._checkpoint_cfg(jit_path).robot.heading_follows_motion is True
-    assert evaluate._checkpoint_cfg(ckpt).robot.heading_follows_motion is False
+    assert trained_mod.checkpoint_cfg(jit_path).robot.heading_follows_motion is True
+    assert trained_mod.checkpoint_cfg(ckpt).robot.heading_follows_motion is False
     out = str(tmp_path / "ckpt.json")
     assert evaluate.main(["--checkpoint", ckpt, "--trials", "4", *SMALL, "--episode_length_s", "2", "--out", out]) == 0
     with open(out) as f:

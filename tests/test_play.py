@@ -143,3 +143,32 @@ def test_missing_viewer_package_says_what_to_install(viewer, module, capsys):
 def test_unknown_viewer_is_refused(capsys):
     assert _exit_code(["--viewer", "vizer"], forward) == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+LOOK_TIED = os.path.join(ROOT, "checkpoints", "h200_5m_look_tied")
+LOOK_TIED_S1 = os.path.join(ROOT, "benchmarks", "results", "eval", "h100_queue", "look_tied_s1_model_50.pt")
+PAPER = os.path.join(ROOT, "checkpoints", "h200_5m_paper", "model_49.pt")
+
+
+@pytest.mark.skipif(not all(map(os.path.exists, (LOOK_TIED, LOOK_TIED_S1, PAPER))),
+                    reason="the committed checkpoints are not in this checkout")
+def test_a_checkpoint_plays_on_the_robot_it_was_trained_on(capsys):
+    """As train/eval.py evaluates it: the camera-tied policy on a robot whose camera follows the motion, the paper
+    recipe's without the tie; --set goes on top and the difference from training is named; an ensemble plays."""
+    def cfg_of(extra):
+        args = play.parse(SMALL + extra)
+        play._check_args(args, have_policy=False)
+        return play.trial_config(args)
+
+    assert cfg_of(["--checkpoint", LOOK_TIED]).robot.heading_follows_motion is True
+    assert cfg_of(["--checkpoint", PAPER]).robot.heading_follows_motion is False
+    assert cfg_of(["--baseline", "follow"]).robot.heading_follows_motion is False
+    capsys.readouterr()
+    untied = cfg_of(["--checkpoint", LOOK_TIED, "--set", "robot.heading_follows_motion=false"])
+    assert untied.robot.heading_follows_motion is False
+    assert "robot.heading_follows_motion True -> False" in capsys.readouterr().err
+    assert play.main(SMALL + ["--checkpoint", LOOK_TIED, LOOK_TIED_S1, "--steps", "3"]) == 0
+    assert "ensemble " in capsys.readouterr().out
+    assert _exit_code(SMALL + ["--checkpoint", LOOK_TIED, PAPER, "--steps", "3"]) == 2     # two robots: refused
+    assert "robot.heading_follows_motion" in capsys.readouterr().err

@@ -148,14 +148,12 @@ def test_look_tied_policy_reproduces_its_committed_table(tmp_path):
     (AMD family 25 model 17 with AVX-512, or model 1 with AVX2), and on any CPU the same draws with outcomes that
     differ in few trials and in no direction from the reference file. Its export records the tie, so eval.py of policy.pt evaluates the same robot as of the
     checkpoint (the third action ignored, the camera following the motion)."""
-    import importlib.util
     import warnings
 
-    spec = importlib.util.spec_from_file_location("warpcrowd_eval_script", os.path.join(ROOT, "train", "eval.py"))
-    evaluate = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(evaluate)
-    from_ckpt = evaluate._checkpoint_cfg(os.path.join(LOOK_TIED, "model_50.pt"))
-    from_export = evaluate._checkpoint_cfg(os.path.join(LOOK_TIED, "policy.pt"))
+    from warpcrowd.trained import checkpoint_cfg
+
+    from_ckpt = checkpoint_cfg(os.path.join(LOOK_TIED, "model_50.pt"))
+    from_export = checkpoint_cfg(os.path.join(LOOK_TIED, "policy.pt"))
     assert from_ckpt.robot.heading_follows_motion and from_export.to_dict() == from_ckpt.to_dict()
 
     run = _first_wave_here(tmp_path, ["--checkpoint", os.path.join(LOOK_TIED, "model_50.pt")])

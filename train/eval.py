@@ -19,7 +19,6 @@ beside; ``--out`` writes per-trial records, per-bin and per-level summaries and 
 from __future__ import annotations
 
 import argparse
-import copy
 import datetime
 import hashlib
 import json
@@ -33,8 +32,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from warpcrowd.cli import (MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, add_set_arg,  # noqa: E402
                            apply_overrides, config_from_args, run_main)
 from warpcrowd.baselines import BASELINES, baseline_params  # noqa: E402
-from warpcrowd.config import ConfigError, RandomizationConfig, WarpCrowdConfig  # noqa: E402
+from warpcrowd.config import ConfigError  # noqa: E402
 from warpcrowd.device import code_state  # noqa: E402
+from warpcrowd.trained import ensemble_cfg, protocol_base, resolve_checkpoints, training_differences  # noqa: E402
 
 EVAL_LAYOUT_SEED = 1          # held-out hallways (training generates its set with layout seed 0)
 CPU_DEFAULT_NUM_ENVS = 16
@@ -89,80 +89,6 @@ def parse_baseline_params(baseline: str | None, items: list[str]) -> dict:
         except json.JSONDecodeError:
             raise ConfigError(f"--baseline_param {item!r}: the value is not JSON (a number or a list)") from None
     return out
-
-
-def _checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
-    """The warpcrowd config stored in a checkpoint, or in an exported policy's ``warpcrowd_io.json`` (None for
-    an old checkpoint or an export that recorded none)."""
-    from warpcrowd.checkpoint import load_checkpoint, stored_warpcrowd_cfg
-    from warpcrowd.evaluation import _is_torchscript, exported_io
-
-    if _is_torchscript(path):
-        d = exported_io(path).get("warpcrowd_cfg")
-    else:
-        d = stored_warpcrowd_cfg(load_checkpoint(path, map_location="cpu", required_keys=("actor_state_dict",)))
-    if not isinstance(d, dict):
-        return None
-    try:
-        cfg = WarpCrowdConfig.from_dict(d)
-    except (ConfigError, TypeError) as e:
-        print(f"[warpcrowd] warning: the checkpoint's config is not usable ({e}); using defaults", file=sys.stderr)
-        return None
-    cfg.scene.stage_paths = []          # the evaluation's hallways come from the flags
-    cfg.scene.stage_dir = None
-    return cfg
-
-
-def protocol_base(trained: WarpCrowdConfig | None) -> WarpCrowdConfig | None:
-    """The evaluation's starting config from a checkpoint's: the same robot and physics, but no domain
-    randomisation (a training aid; the protocol's robot is the nominal one). ``--set randomization.*`` turns
-    it on again, e.g. to measure robustness to a slippery floor."""
-    if trained is None:
-        return None
-    cfg = copy.deepcopy(trained)
-    cfg.randomization = RandomizationConfig()
-    return cfg
-
-
-# The config sections that make up the dynamics a policy acts in. The protocol evaluates every policy in the
-# evaluation's own physics (the flags' defaults unless given) and without domain randomisation, so a checkpoint
-# trained otherwise is evaluated in physics it has not seen: said, not silent.
-DYNAMICS_SECTIONS = ("physics", "robot", "pedestrian", "contact", "randomization")
-
-
-def training_differences(trained: WarpCrowdConfig | None, evaluated: WarpCrowdConfig) -> list[str]:
-    """``"section.key trained -> evaluated"`` for every dynamics setting of the evaluation that differs from the
-    checkpoint's training config (empty when there is none to compare with)."""
-    if trained is None:
-        return []
-    a, b = trained.to_dict(), evaluated.to_dict()
-    return [f"{sec}.{key} {a[sec][key]!r} -> {b[sec][key]!r}"
-            for sec in DYNAMICS_SECTIONS for key in a[sec] if a[sec][key] != b[sec][key]]
-
-
-def resolve_checkpoints(paths: list[str]) -> list[str]:
-    """``--checkpoint``'s files (a directory: its newest ``model_<it>.pt``); a bad one is a ConfigError naming it."""
-    from warpcrowd.checkpoint import CheckpointError, resolve_policy_path
-
-    out = []
-    for path in paths:
-        try:
-            out.append(resolve_policy_path(path))
-        except CheckpointError as e:
-            raise ConfigError(f"--checkpoint: {e}") from None
-    return out
-
-
-def ensemble_cfg(checkpoints: list[str]) -> WarpCrowdConfig | None:
-    """The first checkpoint's stored config; the others (an ensemble's members) must have been trained in the same
-    dynamics (robot, physics, contact model), else a ConfigError names the settings that differ."""
-    first = _checkpoint_cfg(checkpoints[0])
-    for path in checkpoints[1:]:
-        differences = training_differences(_checkpoint_cfg(path), first) if first is not None else []
-        if differences:
-            raise ConfigError(f"--checkpoint: ensemble member {path!r} was trained in other dynamics than "
-                              f"{checkpoints[0]!r} (member -> first): " + "; ".join(differences))
-    return first
 
 
 def _member_name(path: str) -> str:

@@ -40,8 +40,7 @@ def main(argv=None):
     from warpcrowd.evaluation import load_policy
     from warpcrowd.policy import export_policy, onnx_actions
     from warpcrowd.task import WarpCrowdEnv
-
-    from train.eval import ensemble_cfg, resolve_checkpoints
+    from warpcrowd.trained import ensemble_cfg, resolve_checkpoints
 
     args.checkpoint = resolve_checkpoints(args.checkpoint)  # a directory: its newest model_<it>.pt
     trained_cfg = stored_warpcrowd_cfg(load_checkpoint(args.checkpoint[0]))   # fails early, clearly, on a bad file

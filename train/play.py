@@ -13,7 +13,10 @@ without output). Bad flags, a missing checkpoint, an unknown baseline or a bad s
 clear line and exit status 2.
 
 The trial is pinned like an evaluation trial (``WarpCrowdEnv.reset_trials``): ``--seed`` picks the hallway,
-the episode (start, goal, A* path) and the crowd draw unless ``--layout`` / ``--episode`` name them.
+the episode (start, goal, A* path) and the crowd draw unless ``--layout`` / ``--episode`` name them. A checkpoint
+is played on the robot it was trained on, as ``train/eval.py`` evaluates it (warpcrowd.trained: e.g. the camera
+tied to the motion for ``checkpoints/h200_5m_look_tied``); the flags and ``--set`` go on top, and a setting that
+then differs from training is named. Several checkpoints play their ensemble (the mean of their actions).
 """
 
 from __future__ import annotations
@@ -28,8 +31,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import (MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, config_from_args,  # noqa: E402
-                           density_arg, user_errors)
+from warpcrowd.cli import (MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, add_set_arg,  # noqa: E402
+                           apply_overrides, config_from_args, density_arg, user_errors)
 
 import warp as wp  # noqa: E402
 
@@ -51,7 +54,9 @@ def parse(argv=None):
     p = StrictParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_common_args(p, num_envs_default=1)
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--checkpoint", type=str, default=None, help="trained policy checkpoint (model_<it>.pt)")
+    src.add_argument("--checkpoint", type=str, nargs="+", default=None,
+                     help="trained policy checkpoint (model_<it>.pt, policy.pt, or a folder: its newest model_<it>.pt); "
+                          "several: their ensemble, the mean of their actions")
     src.add_argument("--baseline", type=str, default=None, help=f"a scripted baseline: {', '.join(BASELINE_NAMES)}")
     p.add_argument("--density", type=density_arg, default=(1.0, 1.0),
                    help="persons/m^2 of the trial: a value, or LOW:HIGH drawn with --seed (default 1.0)")
@@ -67,6 +72,7 @@ def parse(argv=None):
     p.add_argument("--mirror", action="store_true",
                    help="play the checkpoint's mirror image (warpcrowd.mirror), e.g. with --set crowd.traffic_side=left")
     p.add_argument("--no_progress", action="store_true", help="no progress bar")
+    add_set_arg(p, example="crowd.traffic_side=left")
     return p.parse_args(argv)
 
 
@@ -86,12 +92,9 @@ def _check_args(args, have_policy: bool):
     if not have_policy and args.checkpoint is None and args.baseline is None:
         raise PlayError(f"give a policy: --checkpoint PATH or --baseline NAME ({', '.join(BASELINE_NAMES)})")
     if args.checkpoint is not None:
-        from warpcrowd.checkpoint import CheckpointError, resolve_policy_path
+        from warpcrowd.trained import resolve_checkpoints
 
-        try:                                    # a file, or a directory of checkpoints/ (its newest model_N.pt)
-            args.checkpoint = resolve_policy_path(args.checkpoint)
-        except CheckpointError as e:
-            raise PlayError(f"--checkpoint: {e}") from None
+        args.checkpoint = resolve_checkpoints(args.checkpoint)   # a folder: its newest model_N.pt; bad: ConfigError
         if importlib.util.find_spec("warpcrowd.evaluation") is None:
             raise PlayError("--checkpoint needs warpcrowd/evaluation.py (load_policy), which this checkout lacks")
     if args.baseline is not None:
@@ -132,9 +135,11 @@ def _check_args(args, have_policy: bool):
 
 def _make_policy(args, env):
     if args.checkpoint is not None:
+        from warpcrowd.ensemble import averaged
         from warpcrowd.evaluation import load_policy
 
-        policy, name = load_policy(args.checkpoint, env), f"checkpoint {args.checkpoint}"
+        policy = averaged([load_policy(path, env) for path in args.checkpoint])
+        name = ("checkpoint " if len(args.checkpoint) == 1 else "ensemble ") + " + ".join(args.checkpoint)
         if args.mirror:
             from warpcrowd.mirror import mirrored
 
@@ -209,11 +214,30 @@ def _draw_trials(args, env, rng):
 # ------------------------------------------------------------------------------------------------ play
 
 
+def trial_config(args):
+    """The trial's config: a checkpoint's training robot and physics (warpcrowd.trained.protocol_base, as in
+    train/eval.py), the flags over it, then ``--set``; a dynamics setting that differs from training is named."""
+    trained = None
+    if args.checkpoint is not None:
+        from warpcrowd.trained import ensemble_cfg
+
+        trained = ensemble_cfg(args.checkpoint)
+    from warpcrowd.trained import protocol_base, training_differences
+
+    cfg = config_from_args(args, protocol_base(trained))
+    apply_overrides(cfg, args.set)
+    differences = training_differences(trained, cfg)
+    if differences:
+        print("[warpcrowd] note: played in other dynamics than the checkpoint was trained in (trained -> played): "
+              + "; ".join(differences), file=sys.stderr)
+    return cfg
+
+
 def play(args, policy=None) -> dict:
     """Run the trial described by ``args`` (see ``parse``); ``policy`` (obs TensorDict -> (N, 3) actions)
     overrides --checkpoint / --baseline. Returns the summary dict that is printed."""
     _check_args(args, policy is not None)
-    cfg = config_from_args(args)
+    cfg = trial_config(args)
 
     import numpy as np
     import torch

@@ -1,0 +1,89 @@
+"""What a trained policy was trained on, and the config a run of it starts from (train/eval.py, play.py, export.py).
+
+A checkpoint (or an exported policy.pt) stores the warpcrowd config of its training run. The robot and physics in
+it are what its actions mean something in: with ``robot.heading_follows_motion`` the third action is ignored, so
+the camera-tied policies must be run on a robot with the tie. Every command that runs a checkpoint starts from
+:func:`protocol_base` of :func:`checkpoint_cfg` (the protocol's flags and ``--set`` go on top) and says where the
+result differs from training (:func:`training_differences`); an ensemble's members must agree (:func:`ensemble_cfg`).
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+
+from warpcrowd.config import ConfigError, RandomizationConfig, WarpCrowdConfig
+
+
+def checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
+    """The warpcrowd config stored in a checkpoint, or in an exported policy's ``warpcrowd_io.json`` (None for
+    an old checkpoint or an export that recorded none)."""
+    from warpcrowd.checkpoint import load_checkpoint, stored_warpcrowd_cfg
+    from warpcrowd.evaluation import _is_torchscript, exported_io
+
+    if _is_torchscript(path):
+        d = exported_io(path).get("warpcrowd_cfg")
+    else:
+        d = stored_warpcrowd_cfg(load_checkpoint(path, map_location="cpu", required_keys=("actor_state_dict",)))
+    if not isinstance(d, dict):
+        return None
+    try:
+        cfg = WarpCrowdConfig.from_dict(d)
+    except (ConfigError, TypeError) as e:
+        print(f"[warpcrowd] warning: the checkpoint's config is not usable ({e}); using defaults", file=sys.stderr)
+        return None
+    cfg.scene.stage_paths = []          # the hallways of an evaluation or a play come from its flags
+    cfg.scene.stage_dir = None
+    return cfg
+
+
+def protocol_base(trained: WarpCrowdConfig | None) -> WarpCrowdConfig | None:
+    """The starting config of an evaluation (or a played trial) from a checkpoint's: the same robot and physics, but no domain
+    randomisation (a training aid; the protocol's robot is the nominal one). ``--set randomization.*`` turns
+    it on again, e.g. to measure robustness to a slippery floor."""
+    if trained is None:
+        return None
+    cfg = copy.deepcopy(trained)
+    cfg.randomization = RandomizationConfig()
+    return cfg
+
+
+# The config sections that make up the dynamics a policy acts in. The protocol evaluates every policy in the
+# evaluation's own physics (the flags' defaults unless given) and without domain randomisation, so a checkpoint
+# trained otherwise is evaluated in physics it has not seen: said, not silent.
+DYNAMICS_SECTIONS = ("physics", "robot", "pedestrian", "contact", "randomization")
+
+
+def training_differences(trained: WarpCrowdConfig | None, evaluated: WarpCrowdConfig) -> list[str]:
+    """``"section.key trained -> evaluated"`` for every dynamics setting of the evaluation that differs from the
+    checkpoint's training config (empty when there is none to compare with)."""
+    if trained is None:
+        return []
+    a, b = trained.to_dict(), evaluated.to_dict()
+    return [f"{sec}.{key} {a[sec][key]!r} -> {b[sec][key]!r}"
+            for sec in DYNAMICS_SECTIONS for key in a[sec] if a[sec][key] != b[sec][key]]
+
+
+def resolve_checkpoints(paths: list[str]) -> list[str]:
+    """``--checkpoint``'s files (a directory: its newest ``model_<it>.pt``); a bad one is a ConfigError naming it."""
+    from warpcrowd.checkpoint import CheckpointError, resolve_policy_path
+
+    out = []
+    for path in paths:
+        try:
+            out.append(resolve_policy_path(path))
+        except CheckpointError as e:
+            raise ConfigError(f"--checkpoint: {e}") from None
+    return out
+
+
+def ensemble_cfg(checkpoints: list[str]) -> WarpCrowdConfig | None:
+    """The first checkpoint's stored config; the others (an ensemble's members) must have been trained in the same
+    dynamics (robot, physics, contact model), else a ConfigError names the settings that differ."""
+    first = checkpoint_cfg(checkpoints[0])
+    for path in checkpoints[1:]:
+        differences = training_differences(checkpoint_cfg(path), first) if first is not None else []
+        if differences:
+            raise ConfigError(f"--checkpoint: ensemble member {path!r} was trained in other dynamics than "
+                              f"{checkpoints[0]!r} (member -> first): " + "; ".join(differences))
+    return first
