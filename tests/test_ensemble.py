@@ -83,6 +83,16 @@ def test_the_ensemble_acts_as_the_mean_of_its_members_and_exports_as_one_file(tm
     assert io["ensemble_size"] == 2 and io["warpcrowd_cfg"]["robot"]["heading_follows_motion"] is True
     np.testing.assert_allclose(load_policy(paths["jit"], env)(obs).numpy(), want.numpy(), atol=1e-5, rtol=0)
     np.testing.assert_allclose(onnx_actions(paths["onnx"], obs), want.numpy(), atol=1e-4, rtol=0)
+    # --mirror on an ensemble: the mirror image of the mean (for left-hand traffic), as one file
+    from warpcrowd.mirror import mirrored
+
+    left = tmp_path / "ens_left"
+    assert _script("export").main(["--checkpoint", TIED, TIED_S1, "--mirror", "--out", str(left)]) == 0
+    io_left = json.load(open(left / "policy_io.json"))
+    assert io_left["mirrored"] is True and io_left["ensemble_size"] == 2
+    want_left = mirrored(averaged([pa, pb]))(obs)
+    assert float((want_left - want).abs().max()) > 1e-2
+    np.testing.assert_allclose(load_policy(str(left / "policy.pt"), env)(obs).numpy(), want_left.numpy(), atol=1e-5, rtol=0)
     with pytest.raises(ValueError, match="member 1 reads obs_groups"):
         io = dict(obs_dim=3, obs_groups_2d=[], obs_channels_2d=[], obs_dims_2d=[])
         EnsembleActor([SimpleNamespace(obs_groups=["state"], **io), SimpleNamespace(obs_groups=["contact"], **io)])

@@ -131,6 +131,7 @@ class MirroredActor(nn.Module):
         self.register_buffer("action_signs", torch.tensor(ACTION_SIGNS, dtype=torch.float32))
         for name in ("obs_groups", "obs_dim", "obs_groups_2d", "obs_channels_2d", "obs_dims_2d"):
             setattr(self, name, getattr(actor, name))       # what warpcrowd.policy.actor_io reads
+        self.ensemble_size = getattr(actor, "ensemble_size", 1)   # the mirror of an ensemble says so too
 
     def as_jit(self) -> nn.Module:
         return _MirroredJit(self.actor.as_jit(), self.signs_1d.cpu(), self.action_signs.cpu())
