@@ -28,13 +28,12 @@ def rollout(env, policy, steps):
     import numpy as np
     import torch
 
-    from warpcrowd.evaluation import path_offset_m
     from warpcrowd.rewards import BLIND_SAFE_SPEED_MPS, blind_speed
 
     ret = torch.zeros(env.num_envs, device=env.device)
     returns, reached, violations = [], 0, 0
     geom = env.path_geometry
-    step_xy, step_rows, step_moving = [], [], []  # kept on the device (no sync per step); offsets at the end
+    offsets, offset_mask = [], []                # on the device (no sync per step: masked once at the end)
     moving = blind = torch.zeros((), dtype=torch.long, device=env.device)   # counted on the device, read once
     cam_yaw = torch.tensor(env.depth.rig.yaw_offsets_rad, device=env.device)
     obs = env.get_observations()
@@ -47,9 +46,8 @@ def rollout(env, policy, steps):
             moving = moving + mov.sum()
             blind = blind + (blind_speed(vel[:, :2], pose[:, 2], cam_yaw, 0.5 * env.depth.rig.hfov_rad)
                              > BLIND_SAFE_SPEED_MPS).sum()
-            step_xy.append(pose[:, :2])
-            step_rows.append(geom.rows())
-            step_moving.append(mov)
+            offsets.append(geom.astar_offset_m(pose[:, :2], geom.rows()))   # evaluation.path_offset_m's sign
+            offset_mask.append(mov)
         ret += r
         done = d.bool()
         if done.any():
@@ -57,12 +55,7 @@ def rollout(env, policy, steps):
             reached += int(env.last_reached[done].sum())
             violations += int(env.last_violation[done].sum())
             ret[done] = 0.0
-    # the side of the A* path kept: evaluation.path_offset_m over each episode row's points at once
-    mov = torch.cat(step_moving).cpu().numpy()
-    xy, rows = torch.cat(step_xy).cpu().numpy()[mov], torch.cat(step_rows).cpu().numpy()[mov]
-    offsets = [path_offset_m(xy[rows == r], geom.paths[r, :int(geom.path_len[r])].cpu().numpy())
-               for r in np.unique(rows)]
-    offsets = np.concatenate(offsets) if offsets else np.zeros(0)
+    offsets = torch.cat(offsets)[torch.cat(offset_mask)].cpu().numpy() if offsets else np.zeros(0)
     n = max(len(returns), 1)
     return {"episodes": len(returns), "mean_return": sum(returns) / n, "goal_rate": reached / n,
             "violation_rate": violations / n, "blind_motion_rate": int(blind) / max(int(moving), 1),

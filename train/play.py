@@ -217,13 +217,9 @@ def _draw_trials(args, env, rng):
 def trial_config(args):
     """The trial's config: a checkpoint's training robot and physics (warpcrowd.trained.protocol_base, as in
     train/eval.py), the flags over it, then ``--set``; a dynamics setting that differs from training is named."""
-    trained = None
-    if args.checkpoint is not None:
-        from warpcrowd.trained import ensemble_cfg
+    from warpcrowd.trained import ensemble_cfg, protocol_base, training_differences
 
-        trained = ensemble_cfg(args.checkpoint)
-    from warpcrowd.trained import protocol_base, training_differences
-
+    trained = ensemble_cfg(args.checkpoint) if args.checkpoint is not None else None
     cfg = config_from_args(args, protocol_base(trained))
     apply_overrides(cfg, args.set)
     differences = training_differences(trained, cfg)

@@ -38,7 +38,6 @@ def averaged(policies: Sequence[Policy]) -> Policy:
     def policy_e(obs: TensorDict) -> torch.Tensor:
         return torch.stack([p(obs) for p in members]).mean(0)
 
-    policy_e.members = members  # type: ignore[attr-defined]
     return policy_e
 
 
