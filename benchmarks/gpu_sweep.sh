@@ -5,6 +5,7 @@
 # usage: bash benchmarks/gpu_sweep.sh OUT_DIR TOTAL_BUDGET_S
 #   ONLY="name ..." runs just those steps (in this file's order), e.g. ONLY="profile parking" for a short call.
 set -u
+. "$(dirname "$0")/warp_log.sh"
 dest=$1; budget=$2
 out=/tmp/sweep; mkdir -p $out
 start=$(date +%s)
@@ -17,7 +18,7 @@ step() {  # step NAME LIMIT_S command...
   if [ "$left" -lt 20 ]; then echo "== skip $name (budget spent)"; return; fi
   [ "$limit" -gt "$left" ] && limit=$left
   echo "== $name (limit ${limit}s, $(( $(date +%s) - start ))s in)"
-  timeout --signal=INT "$limit" "$@" 2>&1 | grep -v "^Module\|it/s\]$" | tail -n 25
+  timeout --signal=INT "$limit" "$@" 2>&1 | drop_module_loads | grep -v "it/s\]$" | tail -n 25
   tar -czf "$dest/sweep.tgz" -C $out .
 }
 T=benchmarks/throughput.py

@@ -5,6 +5,7 @@
 # (or from RESUME=path/to/model_N.pt carried into this call), in the same log directory (LOG, default
 # /tmp/warpcrowd_run; benchmarks/gpu_train_variants.sh gives each concurrent run its own).
 set -u
+. "$(dirname "$0")/warp_log.sh"
 out=$1; limit=$2; shift 2
 log=${LOG:-/tmp/warpcrowd_run}
 resume=()
@@ -22,7 +23,7 @@ else
   rm -rf "$log"
 fi
 start=$(date +%s)
-timeout --signal=INT "$limit" python train/run.py --log_dir "$log" "${args[@]}" "${resume[@]}" 2>&1 | grep -v "^Module" | tail -n 60
+timeout --signal=INT "$limit" python train/run.py --log_dir "$log" "${args[@]}" "${resume[@]}" 2>&1 | drop_module_loads | tail -n 60
 echo "wall_s=$(( $(date +%s) - start ))"
 last=$(ls -v "$log"/model_*.pt 2>/dev/null | tail -1)
 if [ -n "$last" ]; then

@@ -113,3 +113,32 @@ def test_learning_rollout_counts_blind_motion_and_the_side_kept():
     moved = learning.rollout(lane, make_baseline("follow", lane), 40)
     assert abs(on_path["astar_offset_median_m"]) < 0.05, on_path
     assert moved["astar_offset_median_m"] == pytest.approx(-0.3, abs=0.08), moved
+
+
+def test_warp_log_filter_drops_module_loads_but_not_import_errors():
+    import subprocess
+    lines = ["Module kernels.crowd 1a2b3c4 load on device 'cuda:0' took 2.10 ms  (cached)",
+             "Module __main__ 668b91a load on device 'cpu' took 4060.73 ms  (compiled)",
+             "ModuleNotFoundError: No module named 'git'",
+             "Module count: 3 (a log line that is not Warp's)"]
+    out = subprocess.run(["bash", "-c", f". {os.path.join(ROOT, 'benchmarks', 'warp_log.sh')}; drop_module_loads"],
+                         input="\n".join(lines) + "\n", capture_output=True, text=True, check=True).stdout
+    assert out.splitlines() == lines[2:]
+
+
+def test_gpu_train_script_shows_why_a_run_stopped(tmp_path):
+    """benchmarks/gpu_train.sh keeps the error line of a failed run (it used to drop every line starting
+    'Module', and with it "ModuleNotFoundError: No module named 'git'", the card's one missing package)."""
+    import subprocess
+    import sys
+    fake = tmp_path / "site" / "rsl_rl"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("import warpcrowd_test_missing_module  # noqa: F401\n")
+    env = dict(os.environ, PYTHONPATH=f"{tmp_path / 'site'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+               PATH=f"{os.path.dirname(sys.executable)}{os.pathsep}{os.environ['PATH']}",
+               LOG=str(tmp_path / "log"))
+    out = subprocess.run(["bash", os.path.join(ROOT, "benchmarks", "gpu_train.sh"), str(tmp_path / "out"), "120",
+                          "--device", "cpu", "--num_envs", "2"], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert "ModuleNotFoundError: No module named 'warpcrowd_test_missing_module'" in out.stdout, out.stdout[-2000:]
+    assert "wall_s=" in out.stdout
