@@ -6,11 +6,14 @@ the pre-split ``(obs_1d, [depth])`` tensors) and ONNX Runtime (``policy.onnx``, 
 Each runs with 1 thread and with all logical CPUs; after ``--warmup`` calls, ``--calls`` calls are timed
 one by one (``perf_counter_ns``) and the median, p99 and mean are reported. The weights are untrained
 (latency does not depend on them); the observation shapes are WarpCrowdConfig's defaults unless given.
+``--ensemble K`` times the mean of K actors instead (``warpcrowd.ensemble``: ``averaged`` in eager mode, one
+``EnsembleActor`` file for TorchScript and ONNX, as ``train/export.py --checkpoint A B C`` ships it).
 
 Success looks like: a table of 6 rows, all well under the 100 ms control period (10 Hz), and the parameter
 count of the exported actor (the aux head is trained but not exported).
 
     python benchmarks/policy_latency.py --json benchmarks/results/policy_latency_cpu.json
+    python benchmarks/policy_latency.py --ensemble 3 --json benchmarks/results/policy_latency_ensemble3_cpu.json
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from tensordict import TensorDict
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from warpcrowd.config import WarpCrowdConfig  # noqa: E402
+from warpcrowd.ensemble import EnsembleActor, averaged  # noqa: E402
 from warpcrowd.policy import (actor_io, aux_parameters, build_actor, export_policy, make_runner_cfg,  # noqa: E402
                               onnx_session, split_actor_obs)
 
@@ -94,31 +98,37 @@ def main(argv=None) -> dict:
     ap.add_argument("--width", type=int, default=None)
     ap.add_argument("--history", type=int, default=None)
     ap.add_argument("--privileged-dim", type=int, default=36)
+    ap.add_argument("--ensemble", type=int, default=1, help="time the mean of this many actors (1 to 16)")
     ap.add_argument("--json", default=None, help="write the results here")
     args = ap.parse_args(argv)
+    if not 1 <= args.ensemble <= 16:
+        ap.error(f"--ensemble={args.ensemble} is out of range; allowed 1 to 16")
 
     torch.manual_seed(0)
     obs = one_observation(args)
     train_cfg = WarpCrowdConfig().train
-    actor = build_actor(obs, make_runner_cfg(train_cfg)).eval()
-    n_total = sum(p.numel() for p in actor.parameters())
-    n_aux = sum(p.numel() for p in aux_parameters(actor))
-    n_std = sum(p.numel() for p in actor.distribution.parameters())
+    members = [build_actor(obs, make_runner_cfg(train_cfg)).eval() for _ in range(args.ensemble)]
+    actor = members[0]
+    n_total = sum(p.numel() for m in members for p in m.parameters())
+    n_aux = sum(p.numel() for m in members for p in aux_parameters(m))
+    n_std = sum(p.numel() for m in members for p in m.distribution.parameters())
     n_export = n_total - n_aux - n_std
-    print(f"actor parameters: {n_total:,} in training ({n_aux:,} aux head, {n_std} log-std); "
-          f"{n_export:,} exported")
+    print(f"actor parameters ({args.ensemble} actor{'s' if args.ensemble > 1 else ''}): {n_total:,} in training "
+          f"({n_aux:,} aux head, {n_std} log-std); {n_export:,} exported")
+    eager = averaged(members)
+    exported = EnsembleActor(members) if args.ensemble > 1 else actor
 
     all_threads = os.cpu_count() or 1
     thread_counts = sorted({1, all_threads})
     results = []
     with tempfile.TemporaryDirectory() as d:
-        paths = export_policy(actor, d)
+        paths = export_policy(exported, d)
         jit = torch.jit.load(paths["jit"], map_location="cpu").eval()
         obs_1d, obs_2d = split_actor_obs(actor_io(actor), obs)
         feed = {"obs": obs_1d.numpy()}
         feed.update({g: x.numpy() for g, x in zip(actor.obs_groups_2d, obs_2d)})
         with torch.inference_mode():
-            ref = actor(obs).numpy()
+            ref = eager(obs).numpy()
         try:
             from tqdm import tqdm
         except ImportError:  # tqdm is a project dependency; keep the benchmark usable without it
@@ -130,7 +140,7 @@ def main(argv=None) -> dict:
             if runtime == "torch_eager":
                 def fn():
                     with torch.inference_mode():
-                        return actor(obs)
+                        return eager(obs)
             elif runtime == "torchscript":
                 def fn():
                     with torch.inference_mode():
@@ -164,6 +174,7 @@ def main(argv=None) -> dict:
         "actor_groups": list(actor.obs_groups_2d) + list(actor.obs_groups),
         "parameters": {"actor_training": n_total, "aux_head": n_aux, "log_std": n_std, "exported": n_export},
         "batch_size": 1,
+        "ensemble_size": args.ensemble,
         "results": results,
         "notes": "untrained weights; TorchScript/ONNX get pre-split tensors, eager gets the TensorDict",
     }

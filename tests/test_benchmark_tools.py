@@ -142,3 +142,17 @@ def test_gpu_train_script_shows_why_a_run_stopped(tmp_path):
                          timeout=300)
     assert "ModuleNotFoundError: No module named 'warpcrowd_test_missing_module'" in out.stdout, out.stdout[-2000:]
     assert "wall_s=" in out.stdout
+
+
+def test_policy_latency_times_an_ensemble_as_exported(tmp_path):
+    """--ensemble 2: every runtime gives the eager mean of the two actors (the single file export.py ships),
+    and the parameter count is twice one actor's."""
+    pl = _load("policy_latency")
+    one = pl.main(["--calls", "3", "--warmup", "1"])
+    two = pl.main(["--calls", "3", "--warmup", "1", "--ensemble", "2", "--json", str(tmp_path / "e2.json")])
+    assert two["ensemble_size"] == 2 and json.load(open(tmp_path / "e2.json"))["ensemble_size"] == 2
+    assert two["parameters"]["exported"] == 2 * one["parameters"]["exported"]
+    assert {r["runtime"] for r in two["results"]} == {"torch_eager", "torchscript", "onnxruntime"}
+    assert max(r["max_abs_diff_vs_eager"] for r in two["results"]) < 1e-5
+    with pytest.raises(SystemExit):
+        pl.main(["--ensemble", "0"])
