@@ -71,7 +71,9 @@ def add_common_args(p: argparse.ArgumentParser, num_envs_default: int = 200):
     p.add_argument("--xpbd_iterations", type=int, default=PhysicsConfig.xpbd_iterations)
     p.add_argument("--max_pedestrians", type=int, default=CrowdConfig.max_pedestrians, help="crowd slots per world")
     p.add_argument("--num_layouts", type=int, default=SceneConfig.num_layouts, help="generated hallway stages")
-    p.add_argument("--layout_seed", type=int, default=SceneConfig.layout_seed)
+    p.add_argument("--layout_seed", type=int, default=SceneConfig.layout_seed,
+                   help="seed of the generated hallway set (default %(default)s; training uses 0, and train/eval.py's "
+                        "default 1 is a set training never saw)")
     p.add_argument("--stage_dir", type=str, default=None, help="folder for the generated .usda hallways")
     p.add_argument("--scene", type=str, action="append", default=None,
                    help="run in this hallway stage (.usda) instead of the generated set; repeatable")
