@@ -72,10 +72,11 @@ def test_play_baseline_follow(tmp_path, capsys):
                     reason="warpcrowd/evaluation.py not written yet")
 def test_play_checkpoint_and_a_corrupt_one(tmp_path, capsys):
     from warpcrowd.checkpoint import WarpCrowdRunner
+    from warpcrowd.cli import config_from_args
     from warpcrowd.policy import make_runner_cfg
     from warpcrowd.task import WarpCrowdEnv
 
-    cfg = play.config_from_args(play.parse(SMALL + ["--baseline", "follow"]))
+    cfg = config_from_args(play.parse(SMALL + ["--baseline", "follow"]))
     env = WarpCrowdEnv(cfg)
     ckpt = tmp_path / "model_0.pt"
     WarpCrowdRunner(env, make_runner_cfg(cfg.train), log_dir=None, device=env.device).save(str(ckpt))

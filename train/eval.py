@@ -29,12 +29,11 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import (MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, add_set_arg,  # noqa: E402
-                           apply_overrides, config_from_args, run_main)
+from warpcrowd.cli import MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, add_set_arg, run_main  # noqa: E402
 from warpcrowd.baselines import BASELINES, baseline_params  # noqa: E402
 from warpcrowd.config import ConfigError  # noqa: E402
 from warpcrowd.device import code_state  # noqa: E402
-from warpcrowd.trained import ensemble_cfg, protocol_base, resolve_checkpoints, training_differences  # noqa: E402
+from warpcrowd.trained import resolve_checkpoints, run_config  # noqa: E402
 
 EVAL_LAYOUT_SEED = 1          # held-out hallways (training generates its set with layout seed 0)
 CPU_DEFAULT_NUM_ENVS = 16
@@ -120,21 +119,17 @@ def main(argv=None):
     bparams = parse_baseline_params(args.baseline, args.baseline_param)
     if args.mirror and args.baseline is not None:
         raise ConfigError(MIRROR_NEEDS_CHECKPOINT)
-    trained = ensemble_cfg(checkpoints) if checkpoints else None
-    base = protocol_base(trained)
     if args.num_envs is None:
         from warpcrowd.device import resolve_device
 
         dev = resolve_device(args.device)
         args.num_envs = min(args.trials, 360 if dev.startswith("cuda") else CPU_DEFAULT_NUM_ENVS)
-    cfg = config_from_args(args, base)
-    if args.episode_length_s is not None:
-        cfg.task.episode_length_s = args.episode_length_s
-    apply_overrides(cfg, args.set)
-    differences = training_differences(trained, cfg)
-    if differences:
-        print("[warpcrowd] note: evaluated in other dynamics than the checkpoint was trained in (trained -> "
-              "evaluated): " + "; ".join(differences) + ". Pass the flags or --set to match them.", file=sys.stderr)
+
+    def episode_length(cfg):
+        if args.episode_length_s is not None:
+            cfg.task.episode_length_s = args.episode_length_s
+
+    cfg, differences = run_config(args, checkpoints, "evaluated", adjust=episode_length)
 
     import numpy as np
     import torch

@@ -32,7 +32,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from warpcrowd.cli import (MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, add_set_arg,  # noqa: E402
-                           apply_overrides, config_from_args, density_arg, user_errors)
+                           density_arg, user_errors)
 
 import warp as wp  # noqa: E402
 
@@ -217,16 +217,9 @@ def _draw_trials(args, env, rng):
 def trial_config(args):
     """The trial's config: a checkpoint's training robot and physics (warpcrowd.trained.protocol_base, as in
     train/eval.py), the flags over it, then ``--set``; a dynamics setting that differs from training is named."""
-    from warpcrowd.trained import ensemble_cfg, protocol_base, training_differences
+    from warpcrowd.trained import run_config
 
-    trained = ensemble_cfg(args.checkpoint) if args.checkpoint is not None else None
-    cfg = config_from_args(args, protocol_base(trained))
-    apply_overrides(cfg, args.set)
-    differences = training_differences(trained, cfg)
-    if differences:
-        print("[warpcrowd] note: played in other dynamics than the checkpoint was trained in (trained -> played): "
-              + "; ".join(differences), file=sys.stderr)
-    return cfg
+    return run_config(args, args.checkpoint or [], "played")[0]
 
 
 def play(args, policy=None) -> dict:

@@ -5,6 +5,7 @@ it are what its actions mean something in: with ``robot.heading_follows_motion``
 the camera-tied policies must be run on a robot with the tie. Every command that runs a checkpoint starts from
 :func:`protocol_base` of :func:`checkpoint_cfg` (the protocol's flags and ``--set`` go on top) and says where the
 result differs from training (:func:`training_differences`); an ensemble's members must agree (:func:`ensemble_cfg`).
+:func:`run_config` is that whole way, for train/eval.py and train/play.py.
 """
 
 from __future__ import annotations
@@ -87,3 +88,22 @@ def ensemble_cfg(checkpoints: list[str]) -> WarpCrowdConfig | None:
             raise ConfigError(f"--checkpoint: ensemble member {path!r} was trained in other dynamics than "
                               f"{checkpoints[0]!r} (member -> first): " + "; ".join(differences))
     return first
+
+
+def run_config(args, checkpoints: list[str], verb: str, adjust=None) -> tuple[WarpCrowdConfig, list[str]]:
+    """The config a command runs ``checkpoints`` (none: a baseline) in, and its differences from their training:
+    :func:`protocol_base` of :func:`ensemble_cfg`, the common flags over it (``cli.config_from_args``), then
+    ``adjust(cfg)`` (the command's own flags), then ``--set``. A dynamics setting that differs from training is
+    named on stderr ("{verb} in other dynamics ...")."""
+    from warpcrowd.cli import apply_overrides, config_from_args
+
+    trained = ensemble_cfg(checkpoints) if checkpoints else None
+    cfg = config_from_args(args, protocol_base(trained))
+    if adjust is not None:
+        adjust(cfg)
+    apply_overrides(cfg, args.set)
+    differences = training_differences(trained, cfg)
+    if differences:
+        print(f"[warpcrowd] note: {verb} in other dynamics than the checkpoint was trained in (trained -> {verb}): "
+              + "; ".join(differences) + ". Pass the flags or --set to match them.", file=sys.stderr)
+    return cfg, differences
