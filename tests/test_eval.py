@@ -179,6 +179,10 @@ def test_training_differences_names_the_dynamics_a_checkpoint_did_not_see():
     other.robot.mass_kg = 50.0
     assert trained_mod.training_differences(trained, other) == ["physics.xpbd_iterations 4 -> 2",
                                                             "robot.mass_kg 40.0 -> 50.0"]
+    behind = copy.deepcopy(trained)                     # trained behind the separation shield, evaluated without it
+    behind.shield.enabled = True
+    assert trained_mod.training_differences(behind, trained_mod.protocol_base(behind)) == []
+    assert trained_mod.training_differences(behind, trained) == ["shield.enabled True -> False"]
 
 
 def test_protocol_evaluates_without_the_training_randomisation():

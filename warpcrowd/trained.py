@@ -51,8 +51,9 @@ def protocol_base(trained: WarpCrowdConfig | None) -> WarpCrowdConfig | None:
 
 # The config sections that make up the dynamics a policy acts in. The protocol evaluates every policy in the
 # evaluation's own physics (the flags' defaults unless given) and without domain randomisation, so a checkpoint
-# trained otherwise is evaluated in physics it has not seen: said, not silent.
-DYNAMICS_SECTIONS = ("physics", "robot", "pedestrian", "contact", "randomization")
+# trained otherwise is evaluated in physics it has not seen: said, not silent. The separation shield counts too: it
+# scales the command between the policy and the drive, so a policy trained behind it acts in other dynamics without it.
+DYNAMICS_SECTIONS = ("physics", "robot", "pedestrian", "contact", "randomization", "shield")
 
 
 def training_differences(trained: WarpCrowdConfig | None, evaluated: WarpCrowdConfig) -> list[str]:
