@@ -46,7 +46,7 @@ RECORD_KEYS = ("density", "seed", "trial", "layout", "success", "reached_goal", 
                "contact", "p95_force_N", "region_force_ratio", "max_simultaneous_contacts", "freezing_rate",
                "path_length_ratio", "intrusion_time_s", "jerk_rms_mps3", "violation_initiator", "robot_approach_mps",
                "person_approach_mps", "robot_speed_at_violation_mps", "hit_person", "violation_bearing_deg",
-               "violation_sector")
+               "violation_sector", "cmd_toward_after_seen_mps", "cmd_toward_at_violation_mps")
 SUMMARY_KEYS = ("success", "time_mean_s", "time_std_s", "goal_rate", "n", "contact_rate", "failure_causes",
                 "freezing_rate_mean", "p95_force_mean_N", "region_force_ratio_max", "jerk_rms_mean_mps3",
                 "violation_initiator", "robot_speed_at_violation_mean_mps", "violation_hit_person",
@@ -670,6 +670,15 @@ def test_hit_person_is_the_crowd_class_of_whoever_took_the_force():
         assert r["violation_sector"] == ("front" if b <= 45 else "side" if b <= 135 else "rear")
     assert sum(ev.summarize(recs)["violation_sector"].values()) == len(hit)
     assert [ev.person_class(f) for f in (0, 1, 2, 3)] == ["attentive", "standing", "inattentive", "standing"]
+    # the follower's command never exceeds its 0.8 m/s, so neither does its part toward anyone; a command after
+    # the last sighting exists exactly when there was a sighting
+    speed = make_baseline("follow", env).cruise
+    for r in (r for r in recs if r["violation"]):
+        assert abs(r["cmd_toward_at_violation_mps"]) <= speed + 1e-4
+        assert (r["cmd_toward_after_seen_mps"] is None) == (r["hit_part_last_seen_s"] is None)
+        if r["cmd_toward_after_seen_mps"] is not None:
+            assert abs(r["cmd_toward_after_seen_mps"]) <= speed + 1e-4
+    assert all(r["cmd_toward_at_violation_mps"] is None for r in recs if not r["violation"])
 
 
 def test_contact_approach_names_who_closed_the_gap():
@@ -689,6 +698,15 @@ def test_contact_approach_names_who_closed_the_gap():
     c2 = ev.contact_approach((0.0, 0.0), (-0.3, 0.0), (0.6, 0.0), (0.5, 0.0), dt)
     assert c2["initiator"] == "person" and c2["robot_approach_mps"] == 0.0
     assert c2["person_approach_mps"] == pytest.approx(1.0)
+
+
+def test_command_toward_is_the_commands_part_along_the_line_to_the_person():
+    # analytic: a person 0.5 m away at 60 deg; a 1 m/s command along +x has cos(60 deg) = 0.5 m/s toward them
+    p = (2.0 + 0.5 * math.cos(math.radians(60)), -1.0 + 0.5 * math.sin(math.radians(60)))
+    assert ev.command_toward((2.0, -1.0), (1.0, 0.0), p) == pytest.approx(0.5)
+    assert ev.command_toward((2.0, -1.0), (-1.0, 0.0), p) == pytest.approx(-0.5)      # leading away: negative
+    assert ev.command_toward((0.0, 0.0), (0.0, 0.7), (0.0, 3.0)) == pytest.approx(0.7)
+    assert ev.command_toward((0.0, 0.0), (0.7, 0.0), (0.0, 3.0)) == pytest.approx(0.0, abs=1e-12)  # passing by
 
 
 def test_contact_bearing_in_the_body_frame():

@@ -24,9 +24,10 @@ peak_force_N, p95_force_N, contacts, contact, time_in_contact_s, impulse_Ns, reg
 max_simultaneous_contacts, freezing_rate, path_length_m, path_length_ratio, min_distance_m,
 intrusion_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s, and for violations
 violation_initiator, robot_approach_mps, person_approach_mps, robot_speed_at_violation_mps
-(:func:`contact_approach`), violation_bearing_deg and violation_sector (:func:`contact_bearing`) and hit_person
+(:func:`contact_approach`), violation_bearing_deg and violation_sector (:func:`contact_bearing`), hit_person
 (``attentive`` / ``inattentive`` / ``standing``: the crowd-model class of the person who took the violating
-force, :func:`person_class`).
+force, :func:`person_class`), and cmd_toward_after_seen_mps and cmd_toward_at_violation_mps (the command's speed
+toward the hit person just after the hit part was last in view and at the violation, :func:`command_toward`).
 
 Failure attribution for trials with a violation (:func:`classify_failure`): ``sensing`` when the body part
 that took the violating force had no sample point inside any camera's frustum at the control step before
@@ -480,6 +481,16 @@ def contact_approach(robot_xy, robot_vel, ped_xy_prev, ped_xy, dt: float) -> dic
             "initiator": "robot" if robot >= person else "person"}
 
 
+def command_toward(robot_xy, cmd_vel, ped_xy) -> float:
+    """The commanded velocity's speed toward a person [m/s]: ``cmd . n``, ``n`` the unit vector from the robot to
+    the person's torso (x, y); negative when the command leads away. With the command just after the robot last
+    saw the part it then hit and the command at the violation, it tells a policy that saw the person and kept
+    driving (the two alike) from one that braked too late (the second smaller)."""
+    d = np.asarray(ped_xy, np.float64)[:2] - np.asarray(robot_xy, np.float64)[:2]
+    n = d / max(float(np.linalg.norm(d)), 1e-9)
+    return float(np.asarray(cmd_vel, np.float64)[:2] @ n)
+
+
 BEARING_SECTORS: tuple[str, ...] = ("front", "side", "rear")
 
 
@@ -810,6 +821,7 @@ class _EvalContext:
             "violation_initiator": None, "robot_approach_mps": None, "person_approach_mps": None,
             "robot_speed_at_violation_mps": None, "hit_person": None,
             "violation_bearing_deg": None, "violation_sector": None,
+            "cmd_toward_after_seen_mps": None, "cmd_toward_at_violation_mps": None,
         }
         if violated and not blow:
             fa = self._attribute(i, h)
@@ -822,6 +834,8 @@ class _EvalContext:
             rec["hit_person"] = person_class(int(h["viol_flags"][i]))
             rec["violation_bearing_deg"] = fa["bearing"]["bearing_deg"]
             rec["violation_sector"] = fa["bearing"]["sector"]
+            rec["cmd_toward_after_seen_mps"] = fa["cmd_toward_after_seen_mps"]
+            rec["cmd_toward_at_violation_mps"] = fa["cmd_toward_at_violation_mps"]
         return rec
 
     def _astar_path(self, spec: TrialSpec) -> np.ndarray:
@@ -881,7 +895,10 @@ class _EvalContext:
         out["approach"] = contact_approach(h["pose_h"][sv - 1, i, :2], h["vel_h"][sv - 1, i], hist[max(K - 3, 0)][0, :2],
                                            hist[K - 2][0, :2], self.dt)
         out["bearing"] = contact_bearing(h["pose_h"][sv - 1, i], hist[K - 2][0, :2])
-        out["last_seen_s"] = None
+        # cmd_h[s] is the command the policy gave on the frame rendered after step s - 1
+        out["cmd_toward_at_violation_mps"] = command_toward(h["pose_h"][sv - 1, i, :2], h["cmd_h"][sv, i],
+                                                            hist[K - 2][0, :2])
+        out["last_seen_s"] = out["cmd_toward_after_seen_mps"] = None
         part = out["part_index"]
         for k in range(K - 2, -1, -1):                    # back from the step before the violation
             step = sv - K + 1 + k
@@ -890,6 +907,8 @@ class _EvalContext:
             pts = part_sample_points(hist[k][part], part, self.env.world.geom, self.H)
             if points_in_camera_view(pts, h["pose_h"][step, i], self.rig).any():
                 out["last_seen_s"] = (sv - step) * self.dt
+                out["cmd_toward_after_seen_mps"] = command_toward(h["pose_h"][step, i, :2], h["cmd_h"][step + 1, i],
+                                                                  hist[k][0, :2])
                 break
         return out
 
