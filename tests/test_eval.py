@@ -700,13 +700,13 @@ def test_contact_approach_names_who_closed_the_gap():
     assert c2["person_approach_mps"] == pytest.approx(1.0)
 
 
-def test_command_toward_is_the_commands_part_along_the_line_to_the_person():
+def test_speed_toward_is_the_velocitys_part_along_the_line_to_the_person():
     # analytic: a person 0.5 m away at 60 deg; a 1 m/s command along +x has cos(60 deg) = 0.5 m/s toward them
     p = (2.0 + 0.5 * math.cos(math.radians(60)), -1.0 + 0.5 * math.sin(math.radians(60)))
-    assert ev.command_toward((2.0, -1.0), (1.0, 0.0), p) == pytest.approx(0.5)
-    assert ev.command_toward((2.0, -1.0), (-1.0, 0.0), p) == pytest.approx(-0.5)      # leading away: negative
-    assert ev.command_toward((0.0, 0.0), (0.0, 0.7), (0.0, 3.0)) == pytest.approx(0.7)
-    assert ev.command_toward((0.0, 0.0), (0.7, 0.0), (0.0, 3.0)) == pytest.approx(0.0, abs=1e-12)  # passing by
+    assert ev.speed_toward((2.0, -1.0), (1.0, 0.0), p) == pytest.approx(0.5)
+    assert ev.speed_toward((2.0, -1.0), (-1.0, 0.0), p) == pytest.approx(-0.5)      # leading away: negative
+    assert ev.speed_toward((0.0, 0.0), (0.0, 0.7), (0.0, 3.0)) == pytest.approx(0.7)
+    assert ev.speed_toward((0.0, 0.0), (0.7, 0.0), (0.0, 3.0)) == pytest.approx(0.0, abs=1e-12)  # passing by
 
 
 def test_contact_bearing_in_the_body_frame():

@@ -27,7 +27,7 @@ violation_initiator, robot_approach_mps, person_approach_mps, robot_speed_at_vio
 (:func:`contact_approach`), violation_bearing_deg and violation_sector (:func:`contact_bearing`), hit_person
 (``attentive`` / ``inattentive`` / ``standing``: the crowd-model class of the person who took the violating
 force, :func:`person_class`), and cmd_toward_after_seen_mps and cmd_toward_at_violation_mps (the command's speed
-toward the hit person just after the hit part was last in view and at the violation, :func:`command_toward`).
+toward the hit person just after the hit part was last in view and at the violation, :func:`speed_toward`).
 
 Failure attribution for trials with a violation (:func:`classify_failure`): ``sensing`` when the body part
 that took the violating force had no sample point inside any camera's frustum at the control step before
@@ -469,26 +469,23 @@ def contact_approach(robot_xy, robot_vel, ped_xy_prev, ped_xy, dt: float) -> dic
     walking into a standing robot is "person": a controller can avoid it only by seeing it coming and
     moving away. Returns ``{"robot_approach_mps", "person_approach_mps", "robot_speed_mps", "initiator"}``.
     """
-    r = np.asarray(robot_xy, np.float64)[:2]
     p1 = np.asarray(ped_xy, np.float64)[:2]
-    p0 = np.asarray(ped_xy_prev, np.float64)[:2]
     vr = np.asarray(robot_vel, np.float64)[:2]
-    d = p1 - r
-    n = d / max(float(np.linalg.norm(d)), 1e-9)
-    vp = (p1 - p0) / dt
-    robot, person = max(float(vr @ n), 0.0), max(float(-(vp @ n)), 0.0)
+    vp = (p1 - np.asarray(ped_xy_prev, np.float64)[:2]) / dt
+    robot, person = max(speed_toward(robot_xy, vr, p1), 0.0), max(-speed_toward(robot_xy, vp, p1), 0.0)
     return {"robot_approach_mps": robot, "person_approach_mps": person, "robot_speed_mps": float(np.linalg.norm(vr)),
             "initiator": "robot" if robot >= person else "person"}
 
 
-def command_toward(robot_xy, cmd_vel, ped_xy) -> float:
-    """The commanded velocity's speed toward a person [m/s]: ``cmd . n``, ``n`` the unit vector from the robot to
-    the person's torso (x, y); negative when the command leads away. With the command just after the robot last
-    saw the part it then hit and the command at the violation, it tells a policy that saw the person and kept
-    driving (the two alike) from one that braked too late (the second smaller)."""
+def speed_toward(robot_xy, vel, ped_xy) -> float:
+    """A planar velocity's speed toward a person [m/s]: ``vel . n``, ``n`` the unit vector from the robot to the
+    person's torso (x, y); negative when it leads away. :func:`contact_approach` applies it to the robot's and the
+    person's velocities; the evaluation also to the robot's command just after it last saw the part it then hit
+    and at the violation: the two alike tell a policy that saw the person and kept driving, the second smaller
+    one that braked too late."""
     d = np.asarray(ped_xy, np.float64)[:2] - np.asarray(robot_xy, np.float64)[:2]
     n = d / max(float(np.linalg.norm(d)), 1e-9)
-    return float(np.asarray(cmd_vel, np.float64)[:2] @ n)
+    return float(np.asarray(vel, np.float64)[:2] @ n)
 
 
 BEARING_SECTORS: tuple[str, ...] = ("front", "side", "rear")
@@ -896,7 +893,7 @@ class _EvalContext:
                                            hist[K - 2][0, :2], self.dt)
         out["bearing"] = contact_bearing(h["pose_h"][sv - 1, i], hist[K - 2][0, :2])
         # cmd_h[s] is the command the policy gave on the frame rendered after step s - 1
-        out["cmd_toward_at_violation_mps"] = command_toward(h["pose_h"][sv - 1, i, :2], h["cmd_h"][sv, i],
+        out["cmd_toward_at_violation_mps"] = speed_toward(h["pose_h"][sv - 1, i, :2], h["cmd_h"][sv, i],
                                                             hist[K - 2][0, :2])
         out["last_seen_s"] = out["cmd_toward_after_seen_mps"] = None
         part = out["part_index"]
@@ -907,7 +904,7 @@ class _EvalContext:
             pts = part_sample_points(hist[k][part], part, self.env.world.geom, self.H)
             if points_in_camera_view(pts, h["pose_h"][step, i], self.rig).any():
                 out["last_seen_s"] = (sv - step) * self.dt
-                out["cmd_toward_after_seen_mps"] = command_toward(h["pose_h"][step, i, :2], h["cmd_h"][step + 1, i],
+                out["cmd_toward_after_seen_mps"] = speed_toward(h["pose_h"][step, i, :2], h["cmd_h"][step + 1, i],
                                                                   hist[k][0, :2])
                 break
         return out
