@@ -47,7 +47,8 @@ REFERENCE = "benchmarks/results/eval/policy_h200_5m_cpu360.json"          # the 
 SAME_COMMAND_OTHER_CPUS = ("benchmarks/results/eval/policy_h200_5m_amd_cpu360.json",          # AVX2, no numerics
                            "benchmarks/results/eval/policy_h200_5m_amd_avx512_cpu360.json",   # family 26
                            "benchmarks/results/eval/policy_h200_5m_amd_fam25_cpu360.json",    # family 25
-                           "benchmarks/results/eval/policy_h200_5m_amd_fam25m1_cpu360.json")  # family 25 model 1, AVX2
+                           "benchmarks/results/eval/policy_h200_5m_amd_fam25m1_cpu360.json",  # family 25 model 1, AVX2
+                           "benchmarks/results/eval/policy_h200_5m_amd_fam23m1_cpu360.json")  # family 23 model 1, AVX2
 IDENTITY = ("layout", "episode", "rng_key", "num_pedestrians")           # the trial's draw, not its rollout
 
 
@@ -62,8 +63,10 @@ def _made_on_this_kind_of_cpu(meta, here):
     and thread count. The model name is not enough: on an "AMD EPYC" VM with AVX-512 (family 26) trial 1 made
     another contact count than in policy_h200_5m_amd_cpu360.json, from an "AMD EPYC" VM whose other files of
     those days record AVX2; that file records no numerics, and files that record none get the outcome check
-    alone. (The family-25 and family-26 AVX-512 files agree in all 360 trials: the vector kernels may be what
-    counts, but the key stays the CPU until more kinds have been compared.)"""
+    alone. (The family-25 and family-26 AVX-512 files agree in all 360 trials, and so do the AVX2 ones of family
+    23 model 1, family 25 model 1 and the unrecorded AVX2 VM, for both shipped policies, at 1 and at 2 torch
+    threads: the vector kernels look like what counts, but the key stays the CPU until an Intel file records its
+    numerics.)"""
     rec = meta.get("numerics") or {}
     keys = ("cpu_id", "torch_cpu_capability", "torch_num_threads")
     return meta["card"] == here["cpu"] and all(k in rec and rec[k] == here[k] for k in keys)
