@@ -143,12 +143,13 @@ def test_cpu_evaluation_reproduces_the_committed_table(tmp_path):
 
 
 LOOK_TIED_REFERENCE = "benchmarks/results/eval/h200_queue/look_tied_seed0_amd_fam25_cpu360.json"   # AVX-512, model 17
-LOOK_TIED_SAME_COMMAND_OTHER_CPUS = ("benchmarks/results/eval/h100_queue/look_tied_seed0_amd_fam25m1_cpu360.json",)  # AVX2
+LOOK_TIED_SAME_COMMAND_OTHER_CPUS = ("benchmarks/results/eval/h100_queue/look_tied_seed0_amd_fam25m1_cpu360.json",  # AVX2
+                                     "benchmarks/results/eval/h200_queue/look_tied_seed0_amd_fam23m1_cpu360.json")  # AVX2
 
 
 def test_look_tied_policy_reproduces_its_committed_table(tmp_path):
     """The camera-tied policy: its first wave repeats the committed file made on this kind of CPU bit for bit
-    (AMD family 25 model 17 with AVX-512, or model 1 with AVX2), and on any CPU the same draws with outcomes that
+    (AMD family 25 model 17 with AVX-512, family 25 or 23 model 1 with AVX2), and on any CPU the same draws with outcomes that
     differ in few trials and in no direction from the reference file. Its export records the tie, so eval.py of policy.pt evaluates the same robot as of the
     checkpoint (the third action ignored, the camera following the motion)."""
     import warnings
