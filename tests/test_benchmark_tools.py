@@ -189,3 +189,25 @@ def test_side_vs_outcome_spearman_against_scipy_docs_and_hand_counts(tmp_path):
     assert rep["correlation_with_offset"]["success_<1.0"]["spearman_rho"] == pytest.approx(0.8660254, abs=1e-6)
     with pytest.raises(SystemExit):
         sv.main(["--run", "a", a, "--run", "b", b])       # two runs: no rank correlation
+
+
+@pytest.mark.parametrize("arg, message", [("benchmarks", "must be a folder under checkpoints/"),
+                                          ("checkpoints/no_such_run", "does not exist in this checkout")])
+def test_gpu_prepare_rejects_a_bad_checkpoint_dir_before_changing_anything(tmp_path, arg, message):
+    """benchmarks/gpu_prepare.sh checks its CHECKPOINT_DIR arguments first: a bad one exits 2 naming it, before any
+    download, stage generation or sparse checkout (run in a scratch repository holding only the script)."""
+    import shutil
+    import subprocess
+    repo = tmp_path / "repo"
+    (repo / "benchmarks").mkdir(parents=True)
+    (repo / "checkpoints" / "kept_run").mkdir(parents=True)
+    shutil.copy(os.path.join(ROOT, "benchmarks", "gpu_prepare.sh"), repo / "benchmarks")
+    subprocess.run(["git", "init", "-q"], cwd=repo, check=True)
+    exclude_before = (repo / ".git" / "info" / "exclude").read_text()
+    out = subprocess.run(["bash", "benchmarks/gpu_prepare.sh", "checkpoints/kept_run", arg], cwd=repo,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert message in out.stderr and repr(arg).strip('"') in out.stderr
+    assert (repo / ".git" / "info" / "exclude").read_text() == exclude_before
+    assert not (repo / ".stages").exists() and not (repo / ".whl-c").exists()
+    assert not (repo / ".git" / "info" / "sparse-checkout").exists()
