@@ -21,7 +21,7 @@ for k in "${keep[@]}"; do          # checked before anything is downloaded or th
   [ -d "$k" ] || { echo "gpu_prepare.sh: CHECKPOINT_DIR '$k' does not exist in this checkout" >&2; exit 2; }
   patterns+=("/${k%/}/")
 done
-for d in .whl-a .whl-b .whl-c .whl-cache .stages; do
+for d in .whl-c .stages; do       # stage-wheels.sh ignores its own .whl-a, .whl-b and .whl-cache
   grep -qx "/$d/" .git/info/exclude 2>/dev/null || echo "/$d/" >> .git/info/exclude
 done
 [ -x ../shared/device/stage-wheels.sh ] && ../shared/device/stage-wheels.sh
