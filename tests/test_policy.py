@@ -482,3 +482,42 @@ def test_build_actor_without_runner():
     actor = build_actor(env.get_observations(), small_cfg())
     assert isinstance(actor, AuxCNNModel)
     assert actor.predict_aux(env.get_observations()).shape == (4, 3)
+
+
+def test_network_size_is_a_config_field_and_checkpoints_keep_it(tmp_path):
+    """``--set train.hidden_dims=[..] train.feature_dim=..`` sizes actor and critic; a checkpoint of the larger
+    network loads again (from its runner config, and from its stored train config alone) and acts the same."""
+    from warpcrowd.cli import apply_overrides
+    from warpcrowd.config import ConfigError
+    from warpcrowd.evaluation import load_policy
+
+    cfg = WarpCrowdConfig(num_envs=1, device="cpu")
+    apply_overrides(cfg, ["train.hidden_dims=[48,40,8]", "train.feature_dim=24", "train.num_steps_per_env=8",
+                          "train.num_learning_epochs=2", "train.num_mini_batches=2"])
+    assert cfg.train.hidden_dims == (48, 40, 8) and all(type(w) is int for w in cfg.train.hidden_dims)
+    runner_cfg = make_runner_cfg(cfg.train)
+    assert runner_cfg["actor"]["hidden_dims"] == [48, 40, 8] and runner_cfg["critic"]["feature_dim"] == 24
+    runner = make_runner(cfg=runner_cfg)
+    for model, out in ((runner.alg.actor, 3), (runner.alg.critic, 1)):
+        widths = [m.out_features for m in model.mlp.modules() if isinstance(m, torch.nn.Linear)]
+        assert widths == [48, 40, 8, out]
+        assert model.cnns["depth"].bottleneck.out_features == 24
+    ckpt = tmp_path / "model_0.pt"
+    runner.save(str(ckpt))
+    obs = runner.env.get_observations()
+    expected = runner.alg.actor(obs, stochastic_output=False).detach()
+    torch.testing.assert_close(load_policy(ckpt, runner.env)(obs), expected)
+    # an older checkpoint without infos["runner_cfg"]: the actor is rebuilt from the stored train config
+    state = load_checkpoint(str(ckpt), map_location="cpu", required_keys=("actor_state_dict",))
+    del state["infos"]["runner_cfg"]
+    state["infos"]["warpcrowd_cfg"] = cfg.to_dict()
+    torch.save(state, tmp_path / "model_1.pt")
+    torch.testing.assert_close(load_policy(tmp_path / "model_1.pt", runner.env)(obs), expected)
+    # the default train config still builds the paper's (128, 64) MLP
+    assert make_runner_cfg(TrainConfig())["actor"]["hidden_dims"] == [128, 64]
+    for bad, field in (("[64.5]", r"train\.hidden_dims\[0\]"), ("[]", r"train\.hidden_dims"),
+                       ("[64,0]", r"train\.hidden_dims\[1\]")):
+        with pytest.raises(ConfigError, match=field):
+            apply_overrides(WarpCrowdConfig(num_envs=1, device="cpu"), [f"train.hidden_dims={bad}"])
+    with pytest.raises(ConfigError, match=r"train\.feature_dim"):
+        apply_overrides(WarpCrowdConfig(num_envs=1, device="cpu"), ["train.feature_dim=-1"])

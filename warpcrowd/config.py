@@ -37,13 +37,16 @@ def _check(name: str, value: Any, lo: float | None = None, hi: float | None = No
 
 def json_value(f: dataclasses.Field, value: Any) -> Any:
     """A JSON value for config field ``f`` (a --config file, a checkpoint's config, --set): an int where a float
-    is wanted becomes a float, and a list where a tuple is wanted (JSON has no tuples) a tuple of floats."""
+    is wanted becomes a float, and a list where a tuple is wanted (JSON has no tuples) a tuple: of ints for
+    ``tuple[int, ...]`` fields, of floats otherwise."""
     def num(x):
         return float(x) if isinstance(x, int) and not isinstance(x, bool) else x
 
     typ = str(f.type)                               # a string: this module uses postponed annotations
     if typ.startswith("float"):
         return num(value)
+    if typ.startswith("tuple[int") and isinstance(value, list):
+        return tuple(value)                         # layer widths stay integers (validate() rejects 64.0)
     if typ.startswith("tuple") and isinstance(value, list):
         return tuple(num(x) for x in value)
     return value
@@ -502,6 +505,11 @@ class TrainConfig(_Validated):
     # side), and / or a loss on the actor's disagreement with its own mirror image, weighted by mirror_loss_coef
     mirror_augmentation: bool = False
     mirror_loss_coef: float = 0.0
+    # The network's size (actor and critic alike; warpcrowd.policy): the MLP's hidden layers after the fusion, and the
+    # width of the linear bottleneck after the CNN (0 = none: the CNN's 768 flattened features go to the MLP).
+    # The defaults are the paper's shallow MLP; checkpoints keep their own (infos["runner_cfg"]).
+    hidden_dims: tuple[int, ...] = (128, 64)
+    feature_dim: int = 64
 
     def validate(self):
         _check("train.max_steps", self.max_steps, 1, 10**12, integer=True)
@@ -517,6 +525,11 @@ class TrainConfig(_Validated):
         _check_bool("train.privileged_actor", self.privileged_actor)
         _check_bool("train.mirror_augmentation", self.mirror_augmentation)
         _check("train.mirror_loss_coef", self.mirror_loss_coef, 0.0, 100.0)
+        if not (isinstance(self.hidden_dims, (tuple, list)) and 1 <= len(self.hidden_dims) <= 8):
+            raise ConfigError(f"train.hidden_dims={self.hidden_dims!r} must be a list of 1 to 8 layer widths")
+        for k, width in enumerate(self.hidden_dims):
+            _check(f"train.hidden_dims[{k}]", width, 1, 4096, integer=True)
+        _check("train.feature_dim", self.feature_dim, 0, 4096, integer=True)
 
 
 @dataclass
