@@ -75,8 +75,9 @@ def main(argv=None):
     from warpcrowd.cli import add_set_arg, apply_overrides
     add_set_arg(p, "reward.blind_motion=-0.2")
     args = p.parse_args(argv)
-    from warpcrowd.device import code_state, machine_info
+    from warpcrowd.device import code_digest, code_state, machine_info
     git_commit, git_dirty = code_state()
+    code_sha256 = code_digest()
 
     import torch
     import warp as wp
@@ -107,7 +108,7 @@ def main(argv=None):
     print("trained:", trained, f"({train_s:.0f} s of training)", flush=True)
     out = {"date": datetime.date.today().isoformat(), "command": "python " + " ".join(sys.argv),
            "device": env.device, "card": machine_info(env.device)[0],
-           "git_commit": git_commit, "git_code_modified": git_dirty,
+           "git_commit": git_commit, "git_code_modified": git_dirty, "code_sha256": code_sha256,
            "iterations": args.iterations, "control_steps": args.iterations * args.num_envs * cfg.train.num_steps_per_env,
            "train_wall_s": round(train_s, 1), "random": rand, "trained": trained}
     if args.json:

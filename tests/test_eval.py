@@ -34,6 +34,7 @@ wp.config.log_level = wp.LOG_WARNING
 from warpcrowd import evaluation as ev  # noqa: E402
 from warpcrowd.baselines import BASELINES, PathGeometry, make_baseline  # noqa: E402
 from warpcrowd.checkpoint import CheckpointError  # noqa: E402
+from warpcrowd.device import code_digest  # noqa: E402
 from warpcrowd.config import CameraConfig, ConfigError, PedestrianBodyConfig, WarpCrowdConfig  # noqa: E402
 from warpcrowd.sensors import CameraRig  # noqa: E402
 from warpcrowd import trained as trained_mod  # noqa: E402
@@ -135,6 +136,7 @@ def test_eval_cli_json_table_and_bit_for_bit(tmp_path, capsys):
         changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "warpcrowd", "kernels",
                                   "scenes_usd", "train"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
         assert meta["git_code_modified"] == bool(changed)
+    assert meta["code_sha256"] == code_digest(ROOT)                 # the code from disk, needing no git
     assert first["example_trajectory"]["trial"] == 2 and len(first["example_trajectory"]["robot_xy"]) > 1
 
     first["meta"].pop("date")

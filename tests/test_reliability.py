@@ -187,3 +187,36 @@ def test_a_checkpoint_directory_resolves_to_its_newest_model_and_an_empty_one_is
     # the shipped directory, as the README gives it
     root = os.path.join(os.path.dirname(__file__), "..")
     assert resolve_policy_path(os.path.join(root, "checkpoints", "h200_5m_look_tied")).endswith("model_50.pt")
+
+
+def test_code_digest_names_the_code_on_disk_and_matches_gits_blobs(tmp_path):
+    """``code_digest`` hashes the .py files under CODE_DIRS as on disk: a copy hashes the same, a changed byte does
+    not, caches and notes are left out; in a clean clone it equals the same hash over ``git show HEAD:path``."""
+    import hashlib
+    import shutil
+
+    from warpcrowd.device import CODE_DIRS, code_digest
+
+    digest = code_digest(ROOT)
+    assert len(digest) == 64 and digest == code_digest()
+    for top in CODE_DIRS:
+        shutil.copytree(os.path.join(ROOT, top), tmp_path / top, ignore=shutil.ignore_patterns("__pycache__"))
+    assert code_digest(str(tmp_path)) == digest
+    (tmp_path / "train" / "__pycache__").mkdir(exist_ok=True)
+    (tmp_path / "train" / "__pycache__" / "eval.cpython-311.pyc").write_bytes(b"\0")
+    (tmp_path / "train" / "NOTES.md").write_text("not code\n")
+    assert code_digest(str(tmp_path)) == digest
+    src = tmp_path / "kernels" / "crowd.py"
+    src.write_bytes(src.read_bytes() + b"\n")
+    assert code_digest(str(tmp_path)) != digest
+
+    git = ["git", "-C", ROOT]
+    listed = subprocess.run(git + ["ls-files", "--", *CODE_DIRS], capture_output=True, text=True)
+    dirty = subprocess.run(git + ["status", "--porcelain", "--", *CODE_DIRS], capture_output=True, text=True)
+    if listed.returncode != 0 or dirty.stdout.strip():
+        pytest.skip("not a clean git checkout of the code (the comparison with git's blobs needs one)")
+    h = hashlib.sha256()
+    for path in sorted(p for p in listed.stdout.split() if p.endswith(".py")):   # git sorts bytewise, as sorted()
+        blob = subprocess.run(git + ["show", f"HEAD:{path}"], capture_output=True, check=True).stdout
+        h.update(path.encode() + b"\0" + blob + b"\0")
+    assert h.hexdigest() == digest

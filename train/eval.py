@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from warpcrowd.cli import MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, add_set_arg, run_main  # noqa: E402
 from warpcrowd.baselines import BASELINES, baseline_params  # noqa: E402
 from warpcrowd.config import ConfigError  # noqa: E402
-from warpcrowd.device import code_state  # noqa: E402
+from warpcrowd.device import code_digest, code_state  # noqa: E402
 from warpcrowd.trained import resolve_checkpoints, run_config  # noqa: E402
 
 EVAL_LAYOUT_SEED = 1          # held-out hallways (training generates its set with layout seed 0)
@@ -113,6 +113,7 @@ def _sha256(path: str) -> str:
 def main(argv=None):
     args = parse(argv)
     git_commit, git_dirty = code_state()              # read at the start: a commit made while it runs is not its code
+    code_sha256 = code_digest()
     if args.trials < 1:
         raise ConfigError(f"--trials={args.trials} is out of range; allowed >= 1")
     checkpoints = resolve_checkpoints(args.checkpoint) if args.checkpoint else []
@@ -187,7 +188,7 @@ def main(argv=None):
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "device": str(env.device), "card": machine_info(str(env.device))[0], "versions": ev.versions(),
             "numerics": numerics_info(),
-            "git_commit": git_commit, "git_code_modified": git_dirty,
+            "git_commit": git_commit, "git_code_modified": git_dirty, "code_sha256": code_sha256,
             "method": method, "baseline_params": bparams,
             # one checkpoint: its path and hash; an ensemble: the lists, in the order given
             "checkpoint": _one_or_list(checkpoints), "checkpoint_sha256": _one_or_list(list(map(_sha256, checkpoints))),

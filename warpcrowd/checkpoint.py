@@ -290,7 +290,7 @@ class WarpCrowdRunner(OnPolicyRunner):
 
     ``warpcrowd_cfg`` (a :class:`~warpcrowd.config.WarpCrowdConfig` or its dict; default: ``env.cfg`` if it
     has ``to_dict``) is stored in ``infos["warpcrowd_cfg"]``, together with ``obs_shapes`` (per-env shape
-    and dtype of every observation group), ``obs_groups``, ``runner_cfg`` and library versions.
+    and dtype of every observation group), ``obs_groups``, ``runner_cfg``, library versions and ``code_sha256`` (``warpcrowd.device.code_digest``).
     """
 
     def __init__(self, env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu",
@@ -304,6 +304,8 @@ class WarpCrowdRunner(OnPolicyRunner):
         obs = env.get_observations()
         self.obs_shapes = {k: {"shape": [int(s) for s in v.shape[1:]], "dtype": str(v.dtype).replace("torch.", "")}
                            for k, v in obs.items()}
+        from warpcrowd.device import code_digest
+        self.code_sha256 = code_digest()      # the code that trained the weights (read once, when the run starts)
 
     def checkpoint_infos(self, infos: dict | None = None) -> dict:
         import rsl_rl
@@ -314,6 +316,7 @@ class WarpCrowdRunner(OnPolicyRunner):
             "obs_groups": _plain(self.cfg.get("obs_groups")),
             "runner_cfg": _plain(self.cfg),
             "versions": {"torch": torch.__version__, "rsl_rl": getattr(rsl_rl, "__version__", "5.5.1")},
+            "code_sha256": self.code_sha256,
         }
         constraint = getattr(self.env, "constraint", None)
         if constraint is not None and constraint.enabled:     # the Lagrange multiplier, for --resume

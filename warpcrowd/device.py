@@ -1,10 +1,11 @@
 """Device selection: CUDA when available, else CPU; ``--device`` overrides. One code path on both.
 
 Also what a committed result records of where it ran: the machine (``machine_info``), the numerics of its CPU
-kernels (``numerics_info``) and the code (``code_state``)."""
+kernels (``numerics_info``) and the code (``code_state``, ``code_digest``)."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import subprocess
@@ -104,6 +105,25 @@ def _cpuinfo_first_block(cpuinfo: str = "/proc/cpuinfo") -> dict:
 
 
 CODE_DIRS = ("warpcrowd", "kernels", "scenes_usd", "train")   # what a result of this repository depends on
+
+
+def code_digest(root: str | None = None) -> str:
+    """sha256 of the code a result depends on, read from disk: every ``.py`` file under CODE_DIRS (sorted by its
+    path relative to ``root``, default this checkout; each as ``path NUL content NUL``). Unlike ``code_state`` it needs no
+    git: a lent card's copy of ``.git`` can be older than the files it runs (benchmarks/README.md), and the digest
+    still names the code. To find a digest's commit, check the commit out and compare ``code_digest()``."""
+    root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    paths = []
+    for top in CODE_DIRS:
+        for dirpath, dirnames, filenames in os.walk(os.path.join(root, top)):
+            dirnames[:] = [d for d in dirnames if d != "__pycache__"]
+            paths += [os.path.relpath(os.path.join(dirpath, f), root).replace(os.sep, "/")
+                      for f in filenames if f.endswith(".py")]
+    h = hashlib.sha256()
+    for rel in sorted(paths):                      # one order over all of CODE_DIRS, as ``git ls-files`` lists them
+        with open(os.path.join(root, rel), "rb") as f:
+            h.update(rel.encode() + b"\0" + f.read() + b"\0")
+    return h.hexdigest()
 
 
 def code_state() -> tuple[str | None, bool | None]:
