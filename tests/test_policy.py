@@ -509,6 +509,8 @@ def test_network_size_is_a_config_field_and_checkpoints_keep_it(tmp_path):
     torch.testing.assert_close(load_policy(ckpt, runner.env)(obs), expected)
     # an older checkpoint without infos["runner_cfg"]: the actor is rebuilt from the stored train config
     state = load_checkpoint(str(ckpt), map_location="cpu", required_keys=("actor_state_dict",))
+    from warpcrowd.device import code_digest
+    assert state["infos"]["code_sha256"] == code_digest()          # the code that trained it, from disk
     del state["infos"]["runner_cfg"]
     state["infos"]["warpcrowd_cfg"] = cfg.to_dict()
     torch.save(state, tmp_path / "model_1.pt")
