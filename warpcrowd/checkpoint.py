@@ -290,7 +290,8 @@ class WarpCrowdRunner(OnPolicyRunner):
 
     ``warpcrowd_cfg`` (a :class:`~warpcrowd.config.WarpCrowdConfig` or its dict; default: ``env.cfg`` if it
     has ``to_dict``) is stored in ``infos["warpcrowd_cfg"]``, together with ``obs_shapes`` (per-env shape
-    and dtype of every observation group), ``obs_groups``, ``runner_cfg``, library versions and ``code_sha256`` (``warpcrowd.device.code_digest``).
+    and dtype of every observation group), ``obs_groups``, ``runner_cfg``, library versions and ``code_sha256``
+    (``warpcrowd.device.code_digest``).
     """
 
     def __init__(self, env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu",

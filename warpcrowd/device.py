@@ -109,8 +109,8 @@ CODE_DIRS = ("warpcrowd", "kernels", "scenes_usd", "train")   # what a result of
 
 def code_digest(root: str | None = None) -> str:
     """sha256 of the code a result depends on, read from disk: every ``.py`` file under CODE_DIRS (sorted by its
-    path relative to ``root``, default this checkout; each as ``path NUL content NUL``). Unlike ``code_state`` it needs no
-    git: a lent card's copy of ``.git`` can be older than the files it runs (benchmarks/README.md), and the digest
+    path relative to ``root``, default this checkout; each as ``path NUL content NUL``). Unlike ``code_state`` it
+    needs no git: a lent card's copy of ``.git`` can be older than the files it runs (benchmarks/README.md), and the digest
     still names the code. To find a digest's commit, check the commit out and compare ``code_digest()``."""
     root = root or os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     paths = []

@@ -438,9 +438,7 @@ def make_runner_cfg(
     run_name: str = "warpcrowd",
     logger: str | dict = "tensorboard",
     init_std: float = 0.5,
-    hidden_dims: Sequence[int] | None = None,
     cnn_cfg: dict | None = None,
-    feature_dim: int | None = None,
     check_for_nan: bool = True,
     torch_compile_mode: str | None = None,
 ) -> dict:
@@ -450,7 +448,7 @@ def make_runner_cfg(
     the runner builds the models. ``aux_targets`` must not be in either set (the critic could use it as a
     privileged input, but by default it sees only the ``privileged`` group on top of the actor's inputs).
     ``obs_groups_actor`` defaults to ``ACTOR_GROUPS``, plus ``privileged`` with ``train_cfg.privileged_actor``.
-    ``hidden_dims`` and ``feature_dim`` default to ``train_cfg.hidden_dims`` / ``train_cfg.feature_dim``.
+    The network's size is ``train_cfg.hidden_dims`` / ``train_cfg.feature_dim`` (``--set train.hidden_dims=...``).
     """
     if not isinstance(train_cfg, TrainConfig):
         raise TypeError(f"train_cfg must be a TrainConfig, got {type(train_cfg).__name__}")
@@ -462,14 +460,12 @@ def make_runner_cfg(
     if not (0.0 < init_std < 10.0):
         raise ValueError(f"init_std={init_std} out of range (0, 10)")
     cnn = dict(DEFAULT_CNN_CFG) if cnn_cfg is None else dict(cnn_cfg)
-    hidden_dims = train_cfg.hidden_dims if hidden_dims is None else hidden_dims
-    feature_dim = train_cfg.feature_dim if feature_dim is None else feature_dim
     model_common = {
-        "hidden_dims": list(hidden_dims),
+        "hidden_dims": list(train_cfg.hidden_dims),
         "activation": "elu",
         "obs_normalization": True,  # 1-D groups only (rsl-rl never normalizes images; depth is already in [0, 1])
         "cnn_cfg": cnn,
-        "feature_dim": int(feature_dim),
+        "feature_dim": int(train_cfg.feature_dim),
     }
     return {
         "num_steps_per_env": train_cfg.num_steps_per_env,
