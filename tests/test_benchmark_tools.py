@@ -211,3 +211,47 @@ def test_gpu_prepare_rejects_a_bad_checkpoint_dir_before_changing_anything(tmp_p
     assert (repo / ".git" / "info" / "exclude").read_text() == exclude_before
     assert not (repo / ".stages").exists() and not (repo / ".whl-c").exists()
     assert not (repo / ".git" / "info" / "sparse-checkout").exists()
+
+
+def _trial(bin_, *, success, goal=None, time=None, timeout=False, initiator=None, hit=None, offset=None, cmd=None):
+    goal = success if goal is None else goal
+    return {"bin": bin_, "success": success, "reached_goal": goal, "time_to_goal_s": time if goal else None,
+            "timeout": timeout, "violation": initiator is not None, "violation_initiator": initiator,
+            "hit_person": hit, "offset_to_traffic_side_m": offset, "cmd_toward_after_seen_mps": cmd}
+
+
+def test_results_table_pools_seeds_against_hand_counts(tmp_path, capsys):
+    """--pool: one row per method over its trial-seed files, the RESULTS study columns counted by hand."""
+    rt = _load("results_table")
+    seed0 = [_trial("<1.0", success=True, time=4.0, offset=0.3), _trial("<1.0", success=False, timeout=True),
+             _trial("=1.0", success=False, initiator="robot", hit="inattentive", offset=-0.1, cmd=0.8),
+             _trial(">1.0", success=True, time=6.0, offset=0.5)]
+    seed1 = [_trial("<1.0", success=True, time=5.0, offset=0.1),
+             _trial("=1.0", success=True, time=7.0),
+             _trial(">1.0", success=False, initiator="person", hit="standing", cmd=0.2),
+             _trial(">1.0", success=False, initiator="person", hit="inattentive", cmd=0.5)]
+    d = tmp_path / "yield"
+    d.mkdir()
+    for seed, trials in ((0, seed0), (1, seed1)):
+        (d / f"pol_seed{seed}.json").write_text(json.dumps(
+            {"meta": {"seed": seed, "method": "checkpoint:m.pt", "checkpoint_sha256": "ab"}, "trials": trials}))
+    p = rt.pooled(seed0 + seed1)
+    assert p["bins"]["<1.0"] == {"n": 3, "success": 2 / 3, "goal_rate": 2 / 3, "time_mean_s": 4.5,
+                                 "timeout_rate": 1 / 3}
+    assert p["bins"]["=1.0"]["success"] == 0.5 and p["bins"]["=1.0"]["time_mean_s"] == 7.0
+    assert p["bins"][">1.0"]["success"] == 1 / 3
+    assert (p["violations_robot"], p["violations_person"], p["violations_inattentive"]) == (1, 2, 2)
+    assert p["offset_to_traffic_side_median_m"] == pytest.approx(0.2)    # median of 0.3, -0.1, 0.5, 0.1
+    assert p["cmd_toward_after_seen_median_mps"] == pytest.approx(0.5)   # median of 0.8, 0.2, 0.5
+    rt.main(["--pool", str(d / "pol_seed0.json"), str(d / "pol_seed1.json")])
+    out = capsys.readouterr().out.splitlines()[-1]
+    assert out.startswith("| yield/pol (seeds 0,1; 8 trials) | 66.7 / 50.0 / 33.3 % |")
+    assert "| 33.3 % | 1 / 2 (2) | +0.20 m | 0.50 m/s |" in out
+    # a file of another policy, or the same seed twice, under the same name is refused, not pooled
+    other = json.loads((d / "pol_seed1.json").read_text())
+    other["meta"]["checkpoint_sha256"] = "cd"
+    (d / "pol_seed2.json").write_text(json.dumps(other))
+    with pytest.raises(SystemExit, match="different policies"):
+        rt.main(["--pool", str(d / "pol_seed0.json"), str(d / "pol_seed2.json")])
+    with pytest.raises(SystemExit, match="trial seed repeated"):
+        rt.main(["--pool", str(d / "pol_seed1.json"), str(d / "pol_seed1.json")])
