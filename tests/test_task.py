@@ -319,3 +319,39 @@ def test_blind_motion_reward_charges_sideways_driving(monkeypatch):
             charged.append(float(-seen["blind_motion"][torch.from_numpy(keep)].sum()))
         # once up to speed, or once the sideways motion left over from the first phase has died out
         assert (sum(charged[-3:]) > 0.5) == blind_expected, charged
+
+
+def test_collision_course_reward_reads_the_walkers_velocities(monkeypatch):
+    """Switched on, the collision-course term charges each world from the state after the step: the people's
+    torso velocities, not only the robot's (against a standing robot the walkers alone close the gap)."""
+    from warpcrowd import rewards
+    from warpcrowd.config import RewardConfig
+    from warpcrowd.task import WarpCrowdEnv
+    from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
+
+    env = WarpCrowdEnv(small_cfg(reward=RewardConfig(collision_course=-1.0), peds=12, density=1.6))
+    seen = {}
+    compute = rewards.compute
+
+    def spy(reward_cfg, ctx):
+        total, terms = compute(reward_cfg, ctx)
+        seen.update(terms)
+        return total, terms
+
+    monkeypatch.setattr("warpcrowd.task.reward_terms.compute", spy)
+    contact_m = env.cfg.robot.radius_m + PED_FOOTPRINT_RADIUS_M
+    charged_standing = 0.0
+    for _ in range(30):
+        # a0 = -1 commands 0 m/s: the robot stands (up to pushes), only the walkers move
+        _, _, dones, _ = env.step(torch.tensor([[-1.0, 0.0, 0.0]] * 4))
+        pose, vel = env.robot_pose()
+        ped_xy, ped_vel, active = env.pedestrian_state()
+        keep = dones == 0
+        speed = rewards.collision_course_speed(pose[:, :2], vel[:, :2], ped_xy, ped_vel, active, contact_m)
+        torch.testing.assert_close(seen["collision_course"][keep],
+                                   -(speed - rewards.APPROACH_SAFE_SPEED_MPS).clamp(min=0.0)[keep])
+        frozen = rewards.collision_course_speed(pose[:, :2], vel[:, :2], ped_xy, torch.zeros_like(ped_vel), active,
+                                                contact_m)
+        assert float((frozen * keep).max()) < 0.3      # a standing robot closes on nobody by itself
+        charged_standing += float(-seen["collision_course"][keep].sum())
+    assert charged_standing > 0.0                               # walkers heading for the standing robot were charged

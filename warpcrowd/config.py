@@ -341,6 +341,9 @@ class RewardConfig(_Validated):
     action_rate: float = -0.01            # smoothness: squared change of normalised actions (0 = off)
     approach: float = 0.0                 # per m/s of the robot's speed into a person within 0.3 m, beyond
                                           # 0.3 m/s, per step (rewards.approach; off by default)
+    collision_course: float = 0.0         # per m/s of the closing speed of anyone (walker or robot) who, at the
+                                          # present velocities, would touch the robot within 1 s, beyond 0.3 m/s,
+                                          # per step (rewards.collision_course; off by default)
     blind_motion: float = 0.0             # per m/s of the robot's speed beyond 0.2 m/s in a direction no camera
                                           # sees, per step (rewards.blind_motion; off by default)
 
@@ -349,7 +352,7 @@ class RewardConfig(_Validated):
         for name in ("progress", "goal"):
             _check(f"reward.{name}", getattr(self, name), 0.0, 1e4)
         for name in ("path_deviation", "disturbance", "violation", "time", "action_rate", "approach",
-                     "blind_motion"):
+                     "collision_course", "blind_motion"):
             _check(f"reward.{name}", getattr(self, name), -1e4, 0.0)
 
 

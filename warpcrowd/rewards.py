@@ -4,8 +4,9 @@ The paper's minimal task: 1) follow the coarse global path, 2) minimise disturba
 130 N (ISO/TS 15066 lower-leg pain threshold), so the policy can reason about tolerable contact. On top:
 a violation penalty (the episode ends), a goal bonus, a per-step time cost, an action-rate
 (smoothness) cost and, off by default, an approach cost (the robot's own speed into a person it is about
-to touch, beyond a safe speed) and a blind-motion cost (its speed in a direction no camera sees); a term whose
-scale is 0 is switched off and not computed.
+to touch, beyond a safe speed), a collision-course cost (the closing speed of anyone, walker or robot, who at
+the present velocities would touch the robot within a second) and a blind-motion cost (its speed in a direction
+no camera sees); a term whose scale is 0 is switched off and not computed.
 Rewards are per control step (0.1 s); the total is the sum of scale * term.
 """
 
@@ -24,6 +25,11 @@ from warpcrowd.sensors import heading_in_view
 # near 74 N, about half the 130 N threshold (docs/contact_model.md: 0 / 74 / 148 N at 0 / 0.3 / 0.6 m/s).
 APPROACH_GAP_M = 0.3
 APPROACH_SAFE_SPEED_MPS = 0.3
+# The collision-course term: a person counts as on a collision course if, both keeping their present velocities,
+# the robot's rim and the person's footprint would touch within COLLISION_HORIZON_S (1 s: a walker at 1.34 m/s is
+# then 1.3 m away, and the robot at its 1.2 m/s top speed can still move most of a body width aside); closing
+# faster than APPROACH_SAFE_SPEED_MPS costs, whoever of the two moves.
+COLLISION_HORIZON_S = 1.0
 # The blind-motion term: speed beyond BLIND_SAFE_SPEED_MPS in a direction outside every camera's horizontal field
 # of view costs. The evaluation's blind_motion_rate counts a step as moving above the same speed
 # (evaluation.BLIND_MOTION_MIN_SPEED_MPS is this constant), so the cost aims at what that rate measures.
@@ -41,6 +47,8 @@ class StepContext:
     prev_actions: torch.Tensor       # (N, 3)
     closing_speed_mps: torch.Tensor | None = None  # (N,) robot's fastest approach to anyone within
                                                    # APPROACH_GAP_M [m/s] (closing_speed); only when needed
+    collision_course_mps: torch.Tensor | None = None  # (N,) fastest closing speed of anyone on a collision course
+                                                      # with the robot [m/s] (collision_course_speed); only when needed
     blind_speed_mps: torch.Tensor | None = None    # (N,) robot speed if it moves where no camera looks, else 0
                                                    # [m/s] (blind_speed); only when needed
     path_tolerance_m: float = TaskConfig.path_tolerance_m  # distances from the path up to this are free [m]
@@ -84,6 +92,14 @@ def approach(c: StepContext):
     return (c.closing_speed_mps - APPROACH_SAFE_SPEED_MPS).clamp(min=0.0)
 
 
+def collision_course(c: StepContext):
+    """The closing speed of the fastest person on a collision course with the robot, beyond the safe speed [m/s].
+    Unlike ``approach`` it charges people walking into the robot too: the robot can step out of their way (the
+    violation alone does not teach that: a policy that fears contact brakes, and the walkers who ignore it walk
+    into it; train/RESULTS.md, "Reward scales from scratch")."""
+    return (c.collision_course_mps - APPROACH_SAFE_SPEED_MPS).clamp(min=0.0)
+
+
 def blind_motion(c: StepContext):
     """The robot's speed in a direction no camera sees, beyond BLIND_SAFE_SPEED_MPS [m/s]: the shipped policy's
     robot-initiated violations sit 25-75 deg right of its camera's axis (train/RESULTS.md, "Where on the robot the
@@ -93,7 +109,7 @@ def blind_motion(c: StepContext):
 
 TERMS = {"progress": progress, "path_deviation": path_deviation, "disturbance": disturbance,
          "violation": violation, "goal": goal, "time": time, "action_rate": action_rate,
-         "approach": approach, "blind_motion": blind_motion}
+         "approach": approach, "collision_course": collision_course, "blind_motion": blind_motion}
 
 
 def active_terms(reward_cfg) -> list[str]:
@@ -111,6 +127,27 @@ def closing_speed(robot_xy, robot_vel_xy, ped_xy, ped_active, contact_dist_m: fl
     near = ped_active & (dist < contact_dist_m + APPROACH_GAP_M)
     toward = (rel * robot_vel_xy[:, None, :]).sum(-1) / dist.clamp(min=1e-6)
     return torch.where(near, toward, torch.zeros_like(toward)).amax(dim=1).clamp(min=0.0)
+
+
+def collision_course_speed(robot_xy, robot_vel_xy, ped_xy, ped_vel_xy, ped_active, contact_dist_m: float,
+                           horizon_s: float = COLLISION_HORIZON_S):
+    """(N,) the fastest closing speed among people on a collision course with the robot, 0 if none.
+
+    Both are taken to keep their present velocities (the relative motion is a straight line, the closed form of the
+    closest approach: t* = -(r . v) / |v|^2 with r and v the person's position and velocity relative to the robot).
+    A person is on a collision course when the distance between the centres falls below ``contact_dist_m`` (robot
+    radius + person footprint) at some time in [0, horizon_s], i.e. at t* clamped to that interval, and the two are
+    closing; the closing speed is -(r . v) / |r| [m/s], whoever of the two moves.
+
+    robot_xy, robot_vel_xy (N, 2) [m, m/s]; ped_xy, ped_vel_xy (N, P, 2) [m, m/s]; ped_active (N, P) bool."""
+    rel = ped_xy - robot_xy[:, None, :]
+    vrel = ped_vel_xy - robot_vel_xy[:, None, :]
+    r_dot_v = (rel * vrel).sum(-1)
+    closing = -r_dot_v / torch.linalg.norm(rel, dim=-1).clamp(min=1e-6)
+    t_star = (-r_dot_v / (vrel * vrel).sum(-1).clamp(min=1e-12)).clamp(0.0, horizon_s)
+    d_min = torch.linalg.norm(rel + vrel * t_star[..., None], dim=-1)
+    on_course = ped_active & (closing > 0.0) & (d_min < contact_dist_m)
+    return torch.where(on_course, closing, torch.zeros_like(closing)).amax(dim=1).clamp(min=0.0)
 
 
 def blind_speed(robot_vel_xy, robot_yaw, camera_yaws_rad, half_hfov_rad: float):

@@ -263,13 +263,19 @@ class WarpCrowdEnv(VecEnv):
             ped_xy, _, active = self.pedestrian_state()
             closing = reward_terms.closing_speed(pose[:, :2], vel[:, :2], ped_xy, active,
                                                  cfg.robot.radius_m + PED_FOOTPRINT_RADIUS_M)
+        course = None
+        if cfg.reward.collision_course != 0.0:
+            ped_xy, ped_vel, active = self.pedestrian_state()
+            course = reward_terms.collision_course_speed(pose[:, :2], vel[:, :2], ped_xy, ped_vel, active,
+                                                         cfg.robot.radius_m + PED_FOOTPRINT_RADIUS_M)
         blind = None
         if cfg.reward.blind_motion != 0.0:
             blind = reward_terms.blind_speed(vel[:, :2], pose[:, 2], self._cam_yaw, 0.5 * self.depth.rig.hfov_rad)
         ctx = reward_terms.StepContext(progress_delta_m=(s - self.progress_m).clamp(-1.0, 1.0), path_distance_m=dev_m,
                                        force_ratio=ratio, violation=violation, reached=reached,
                                        actions=self.actions, prev_actions=self.prev_actions,
-                                       closing_speed_mps=closing, blind_speed_mps=blind,
+                                       closing_speed_mps=closing, collision_course_mps=course,
+                                       blind_speed_mps=blind,
                                        path_tolerance_m=cfg.task.path_tolerance_m)
         rew, terms = reward_terms.compute(cfg.reward, ctx)
         if self.constraint.enabled:
