@@ -45,13 +45,13 @@ SMALL = ["--device", "cpu", "--num_envs", "4", "--max_pedestrians", "8", "--num_
 RECORD_KEYS = ("density", "seed", "trial", "layout", "success", "reached_goal", "time_to_goal_s", "peak_force_N",
                "contacts", "time_in_contact_s", "impulse_Ns", "path_length_m", "min_distance_m", "failure_cause",
                "contact", "p95_force_N", "region_force_ratio", "max_simultaneous_contacts", "freezing_rate",
-               "path_length_ratio", "intrusion_time_s", "jerk_rms_mps3", "violation_initiator", "robot_approach_mps",
+               "path_length_ratio", "intrusion_time_s", "collision_course_time_s", "jerk_rms_mps3", "violation_initiator", "robot_approach_mps",
                "person_approach_mps", "robot_speed_at_violation_mps", "hit_person", "violation_bearing_deg",
                "violation_sector", "cmd_toward_after_seen_mps", "cmd_toward_at_violation_mps")
 SUMMARY_KEYS = ("success", "time_mean_s", "time_std_s", "goal_rate", "n", "contact_rate", "failure_causes",
                 "freezing_rate_mean", "p95_force_mean_N", "region_force_ratio_max", "jerk_rms_mean_mps3",
                 "violation_initiator", "robot_speed_at_violation_mean_mps", "violation_hit_person",
-                "violation_sector", "violation_sector_person_initiated")
+                "violation_sector", "violation_sector_person_initiated", "collision_course_time_mean_s")
 
 
 def _load_script(name):
@@ -119,6 +119,9 @@ def test_eval_cli_json_table_and_bit_for_bit(tmp_path, capsys):
         assert not missing, missing
         assert t["success"] == (t["peak_force_N"] <= 130.0)
         assert t["path_length_m"] > 0.5                      # follow drives at 0.8 m/s for 3 s
+        assert 0.0 <= t["collision_course_time_s"] <= t["episode_time_s"] + 1e-9
+    assert [t["collision_course_time_s"] for t in trials if t["density"] == 0.0] == [0.0]   # nobody to meet
+    assert sum(t["collision_course_time_s"] for t in trials) > 0.0    # walkers on a course for the robot, 1.6 p/m^2
     assert set(first["summary"]["bins"]) == set(ev.BINS)
     for b in ev.BINS:
         s = first["summary"]["bins"][b]
@@ -407,7 +410,7 @@ def test_follow_reaches_the_goal_in_an_empty_hallway():
         assert r["contacts"] == 0 and r["min_distance_m"] is None
         # cruise 0.8 m/s: the time is about the reference length / 0.8 plus the start-up
         assert r["time_to_goal_s"] == pytest.approx(r["astar_reference_m"] / 0.8 + 0.3, abs=1.0)
-        assert r["shield_rate"] is None
+        assert r["shield_rate"] is None and r["collision_course_time_s"] == 0.0
         assert r["blind_motion_rate"] < 0.05             # the follower drives where its camera looks
         # ... and along the path
         assert abs(r["look_minus_motion_deg"]) < 5.0 and abs(r["motion_minus_path_deg"]) < 10.0

@@ -22,7 +22,7 @@ accumulated on the device in torch; the host sees one small copy per wave.
 Metrics (precise definitions, units: docs/metrics.md) per trial: success, reached_goal, time_to_goal_s,
 peak_force_N, p95_force_N, contacts, contact, time_in_contact_s, impulse_Ns, region_force_ratio,
 max_simultaneous_contacts, freezing_rate, path_length_m, path_length_ratio, min_distance_m,
-intrusion_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s, and for violations
+intrusion_time_s, collision_course_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s, and for violations
 violation_initiator, robot_approach_mps, person_approach_mps, robot_speed_at_violation_mps
 (:func:`contact_approach`), violation_bearing_deg and violation_sector (:func:`contact_bearing`), hit_person
 (``attentive`` / ``inattentive`` / ``standing``: the crowd-model class of the person who took the violating
@@ -52,7 +52,7 @@ from tensordict import TensorDict
 from kernels.contact import REGION_NAMES, REGION_PAIN_THRESHOLD_N
 from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
 from warpcrowd.planner import PathGeometry
-from warpcrowd.rewards import BLIND_SAFE_SPEED_MPS
+from warpcrowd.rewards import APPROACH_SAFE_SPEED_MPS, BLIND_SAFE_SPEED_MPS, collision_course_speed
 from warpcrowd.sensors import CameraRig, camera_pose, heading_in_view
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
 
@@ -671,7 +671,7 @@ class _EvalContext:
         zi = lambda: torch.zeros(N, dtype=torch.long, device=dev)  # noqa: E731
         acc_peak, acc_imp = z(), z()
         acc_contact_steps, acc_onsets, acc_maxsim, acc_intr, acc_freeze = zi(), zi(), zi(), zi(), zi()
-        acc_shield = zi()
+        acc_shield, acc_course = zi(), zi()
         acc_region = torch.zeros((N, len(REGION_NAMES)), **f32)
         acc_min = torch.full((N,), math.inf, **f32)
         violated = torch.zeros(N, dtype=torch.bool, device=dev)
@@ -718,6 +718,10 @@ class _EvalContext:
                 dmin = self._footprint_distance(pose[:, :2], ped_xy, active).amin(dim=1) if P else torch.full((N,), math.inf, **f32)
                 acc_min = torch.minimum(acc_min, torch.where(use, dmin, math.inf))
                 acc_intr += (use & (dmin < INTIMATE_ZONE_M)).long()
+                if P:   # someone would touch the robot within 1 s at the present velocities (rewards.collision_course)
+                    course = collision_course_speed(pose[:, :2], vel, ped_xy, qd[self.fb][..., :2], active,
+                                                    self.R + PED_FOOTPRINT_RADIUS_M)
+                    acc_course += (use & (course > APPROACH_SAFE_SPEED_MPS)).long()
                 stopped = torch.linalg.norm(vel, dim=-1) < STOP_SPEED_MPS
                 free = self._free_path(pose[:, :2], ped_xy, active, rows) if P else torch.ones(N, dtype=torch.bool, device=dev)
                 acc_freeze += (use & stopped & free).long()
@@ -753,7 +757,7 @@ class _EvalContext:
         host = {k: _as_numpy(v) for k, v in dict(
             pose_h=pose_h, vel_h=vel_h, cmd_h=cmd_h, peak_h=peak_h, ncon_h=ncon_h, end_step=end_step,
             acc_peak=acc_peak, acc_imp=acc_imp, acc_contact_steps=acc_contact_steps, acc_onsets=acc_onsets,
-            acc_maxsim=acc_maxsim, acc_region=acc_region, acc_min=acc_min, acc_intr=acc_intr,
+            acc_maxsim=acc_maxsim, acc_region=acc_region, acc_min=acc_min, acc_intr=acc_intr, acc_course=acc_course,
             acc_freeze=acc_freeze, acc_shield=acc_shield, violated=violated, blowup=blowup, reached=reached,
             viol_step=viol_step, viol_ped=viol_ped, viol_region=viol_region, viol_flags=viol_flags, cap_hist=cap_hist).items()}
         recs = [self._record(spec, i, host, num_peds[i], lane_side[i]) for i, spec in enumerate(wave)]
@@ -806,6 +810,7 @@ class _EvalContext:
             "path_length_ratio": path_len / ref if (reached and ref > 1e-6) else None,
             "min_distance_m": dmin if math.isfinite(dmin) else None,
             "intrusion_time_s": int(h["acc_intr"][i]) * dt,
+            "collision_course_time_s": int(h["acc_course"][i]) * dt,
             "freezing_time_s": int(h["acc_freeze"][i]) * dt,
             "freezing_rate": int(h["acc_freeze"][i]) / max(e, 1),
             "shield_rate": int(h["acc_shield"][i]) / max(e, 1) if self.shield is not None else None,
@@ -1004,6 +1009,7 @@ def summarize(records: Sequence[dict]) -> dict:
                                           else float(r["offset_to_traffic_side_m"] > 0.0) for r in records]),
         "min_distance_mean_m": _mean([r["min_distance_m"] for r in records]),
         "intrusion_time_mean_s": _mean([r["intrusion_time_s"] for r in records]),
+        "collision_course_time_mean_s": _mean([r.get("collision_course_time_s") for r in records]),
         "jerk_rms_mean_mps3": _mean([r["jerk_rms_mps3"] for r in records]),
         "num_pedestrians_mean": _mean([r["num_pedestrians"] for r in records]),
         "density_effective_mean_ppm2": _mean([r["density_effective_ppm2"] for r in records]),
