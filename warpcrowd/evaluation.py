@@ -22,8 +22,8 @@ accumulated on the device in torch; the host sees one small copy per wave.
 Metrics (precise definitions, units: docs/metrics.md) per trial: success, reached_goal, time_to_goal_s,
 peak_force_N, p95_force_N, contacts, contact, time_in_contact_s, impulse_Ns, region_force_ratio,
 max_simultaneous_contacts, freezing_rate, path_length_m, path_length_ratio, min_distance_m,
-intrusion_time_s, collision_course_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s, and for violations
-violation_initiator, robot_approach_mps, person_approach_mps, robot_speed_at_violation_mps
+intrusion_time_s, collision_course_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s,
+and for violations violation_initiator, robot_approach_mps, person_approach_mps, robot_speed_at_violation_mps
 (:func:`contact_approach`), violation_bearing_deg and violation_sector (:func:`contact_bearing`), hit_person
 (``attentive`` / ``inattentive`` / ``standing``: the crowd-model class of the person who took the violating
 force, :func:`person_class`), and cmd_toward_after_seen_mps and cmd_toward_at_violation_mps (the command's speed
