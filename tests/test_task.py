@@ -285,16 +285,9 @@ def test_start_ramp_scales_the_drive_command_from_zero_to_full_speed():
         RobotConfig(start_ramp_s=-1.0).validate()
 
 
-def test_blind_motion_reward_charges_sideways_driving(monkeypatch):
-    """Switched on, the blind-motion term charges each world its own speed beyond 0.2 m/s where no camera looks,
-    judged from the robot's state after the step by the evaluation's numpy blind_motion (a second implementation)."""
+def _spy_reward_terms(monkeypatch) -> dict:
+    """A dict that holds each env step's scaled reward terms (rewards.compute wrapped where the task calls it)."""
     from warpcrowd import rewards
-    from warpcrowd.config import RewardConfig
-    from warpcrowd.evaluation import blind_motion
-    from warpcrowd.sensors import CameraRig
-    from warpcrowd.task import WarpCrowdEnv
-
-    env = WarpCrowdEnv(small_cfg(reward=RewardConfig(blind_motion=-1.0)))
 
     seen = {}
     compute = rewards.compute
@@ -305,6 +298,20 @@ def test_blind_motion_reward_charges_sideways_driving(monkeypatch):
         return total, terms
 
     monkeypatch.setattr("warpcrowd.task.reward_terms.compute", spy)
+    return seen
+
+
+def test_blind_motion_reward_charges_sideways_driving(monkeypatch):
+    """Switched on, the blind-motion term charges each world its own speed beyond 0.2 m/s where no camera looks,
+    judged from the robot's state after the step by the evaluation's numpy blind_motion (a second implementation)."""
+    from warpcrowd import rewards
+    from warpcrowd.config import RewardConfig
+    from warpcrowd.evaluation import blind_motion
+    from warpcrowd.sensors import CameraRig
+    from warpcrowd.task import WarpCrowdEnv
+
+    env = WarpCrowdEnv(small_cfg(reward=RewardConfig(blind_motion=-1.0)))
+    seen = _spy_reward_terms(monkeypatch)
     rig = CameraRig(env.cfg.camera)
     for a1, blind_expected in ((-0.5, True), (0.0, False)):   # heading 90 deg right of the camera, then straight on
         charged = []
@@ -330,15 +337,7 @@ def test_collision_course_reward_reads_the_walkers_velocities(monkeypatch):
     from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
 
     env = WarpCrowdEnv(small_cfg(reward=RewardConfig(collision_course=-1.0), peds=12, density=1.6))
-    seen = {}
-    compute = rewards.compute
-
-    def spy(reward_cfg, ctx):
-        total, terms = compute(reward_cfg, ctx)
-        seen.update(terms)
-        return total, terms
-
-    monkeypatch.setattr("warpcrowd.task.reward_terms.compute", spy)
+    seen = _spy_reward_terms(monkeypatch)
     contact_m = env.cfg.robot.radius_m + PED_FOOTPRINT_RADIUS_M
     charged_standing = 0.0
     for _ in range(30):

@@ -258,16 +258,15 @@ class WarpCrowdEnv(VecEnv):
         reached = goal_dist < cfg.task.goal_radius_m
         timeout = self.episode_length_buf >= self.max_episode_length
         blowup = wp.to_torch(w.bad_world).bool()
-        closing = None
-        if cfg.reward.approach != 0.0:
-            ped_xy, _, active = self.pedestrian_state()
-            closing = reward_terms.closing_speed(pose[:, :2], vel[:, :2], ped_xy, active,
-                                                 cfg.robot.radius_m + PED_FOOTPRINT_RADIUS_M)
-        course = None
-        if cfg.reward.collision_course != 0.0:
+        closing = course = None
+        if cfg.reward.approach != 0.0 or cfg.reward.collision_course != 0.0:
             ped_xy, ped_vel, active = self.pedestrian_state()
-            course = reward_terms.collision_course_speed(pose[:, :2], vel[:, :2], ped_xy, ped_vel, active,
-                                                         cfg.robot.radius_m + PED_FOOTPRINT_RADIUS_M)
+            contact_m = cfg.robot.radius_m + PED_FOOTPRINT_RADIUS_M
+            if cfg.reward.approach != 0.0:
+                closing = reward_terms.closing_speed(pose[:, :2], vel[:, :2], ped_xy, active, contact_m)
+            if cfg.reward.collision_course != 0.0:
+                course = reward_terms.collision_course_speed(pose[:, :2], vel[:, :2], ped_xy, ped_vel, active,
+                                                             contact_m)
         blind = None
         if cfg.reward.blind_motion != 0.0:
             blind = reward_terms.blind_speed(vel[:, :2], pose[:, 2], self._cam_yaw, 0.5 * self.depth.rig.hfov_rad)
