@@ -2,6 +2,7 @@
 
     python benchmarks/results_table.py benchmarks/results/eval/*.json
     python benchmarks/results_table.py --pool benchmarks/results/eval/h100_reward/yield/*_seed?.json
+    python benchmarks/results_table.py --violations benchmarks/results/eval/h100_evasion/yield/*_seed?.json
 
 Without --pool: one row per file, the paper's Table 1 columns (success, time to completion, goal rate per bin).
 
@@ -11,6 +12,12 @@ by a person (and how many hit an inattentive walker), the median offset to the t
 toward a person after the last sighting. A method is the file's name without its ``_seed<N>`` part, in its folder
 (benchmarks/gpu_eval_seeds.sh writes NAME_seedN.json); files pooled together must hold one policy (the same
 checkpoint_sha256 and method) at distinct trial seeds.
+
+With --violations (the same pooling): who walks into whom, the columns of train/RESULTS.md's readouts of the
+violations. Robot- and person-initiated violations by where on the robot they landed (front / side / rear), how many
+of the person-initiated ones hit a part seen within 1 s before, the median robot speed and walker closing speed at
+them, and the time someone is on a collision course with the robot (mean per trial, and its share of the trial time
+in the trials with people).
 """
 import argparse
 import json
@@ -74,14 +81,61 @@ def pooled_row(label: str, seeds: list[int], p: dict) -> str:
             f"| {'–' if off is None else f'{off:+.2f} m'} | {'–' if cmd is None else f'{cmd:.2f} m/s'} |")
 
 
-def main_pool(paths):
+SECTORS = ("front", "side", "rear")
+SEEN_WITHIN_S = 1.0
+
+
+def violation_readout(trials: list[dict]) -> dict:
+    """The --violations columns over one method's trials (all seeds together)."""
+    def median(xs):
+        xs = [x for x in xs if x is not None]
+        return statistics.median(xs) if xs else None
+    viol = [x for x in trials if x["violation"]]
+    by = {who: [x for x in viol if x["violation_initiator"] == who] for who in ("robot", "person")}
+    person = by["person"]
+    crowded = [x for x in trials if x["density"] > 0]
+    crowded_time_s = sum(x["episode_time_s"] for x in crowded)
+    has_course = all("collision_course_time_s" in x for x in trials)   # files older than the metric lack it
+    return {
+        "sectors": {who: {k: sum(x["violation_sector"] == k for x in v) for k in SECTORS} for who, v in by.items()},
+        "person_seen_within_1s": sum(x["hit_part_last_seen_s"] is not None
+                                     and x["hit_part_last_seen_s"] <= SEEN_WITHIN_S for x in person),
+        "person_robot_speed_median_mps": median([x["robot_speed_at_violation_mps"] for x in person]),
+        "person_closing_speed_median_mps": median([x["person_approach_mps"] for x in person]),
+        "collision_course_mean_s": (statistics.mean(x["collision_course_time_s"] for x in trials)
+                                    if has_course else None),
+        "collision_course_share_crowded": (sum(x["collision_course_time_s"] for x in crowded) / crowded_time_s
+                                           if has_course and crowded_time_s > 0 else None),
+    }
+
+
+def violations_row(label: str, seeds: list[int], v: dict) -> str:
+    def sectors(who):
+        c = v["sectors"][who]
+        return f"{sum(c.values())} ({' / '.join(str(c[k]) for k in SECTORS)})"
+    def speed(x):
+        return "–" if x is None else f"{x:.2f}"
+    course, share = v["collision_course_mean_s"], v["collision_course_share_crowded"]
+    course = "–" if course is None else f"{course:.2f} s ({'–' if share is None else f'{100 * share:.0f} %'})"
+    return (f"| {label} (seeds {','.join(map(str, seeds))}) | {sectors('robot')} | {sectors('person')} "
+            f"| {v['person_seen_within_1s']} | {speed(v['person_robot_speed_median_mps'])} / "
+            f"{speed(v['person_closing_speed_median_mps'])} m/s | {course} |")
+
+
+def main_pool(paths, violations: bool = False):
     groups: dict[str, list] = {}
     for path in paths:
         groups.setdefault(pool_key(path), []).append(path)
-    print("| method | success <1 / =1 / >1 p/m^2 | goal reached | time to goal [s] | timeouts <1.0 "
-          "| violations robot / person (on inattentive walkers) | median offset to the traffic side "
-          "| command toward the person after the last sighting (median) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    if violations:
+        print("| method | robot-initiated (front / side / rear) | person-initiated (front / side / rear) "
+              "| person-initiated, the hit part seen within 1 s | robot speed / walker closing speed at them "
+              "(median) | on a collision course per trial (share of the time with people) |")
+        print("| --- | --- | --- | --- | --- | --- |")
+    else:
+        print("| method | success <1 / =1 / >1 p/m^2 | goal reached | time to goal [s] | timeouts <1.0 "
+              "| violations robot / person (on inattentive walkers) | median offset to the traffic side "
+              "| command toward the person after the last sighting (median) |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for key, files in groups.items():
         trials, seeds, policies = [], [], set()
         for path in files:
@@ -94,16 +148,21 @@ def main_pool(paths):
             raise SystemExit(f"{key}: the files {files} hold different policies {sorted(map(str, policies))}")
         if len(set(seeds)) != len(seeds):
             raise SystemExit(f"{key}: trial seed repeated in {files} (seeds {seeds}): one file per trial seed")
-        print(pooled_row(key, sorted(seeds), pooled(trials)))
+        if violations:
+            print(violations_row(key, sorted(seeds), violation_readout(trials)))
+        else:
+            print(pooled_row(key, sorted(seeds), pooled(trials)))
 
 
 def main(argv):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("files", nargs="+", help="eval JSONs written by train/eval.py --out")
     ap.add_argument("--pool", action="store_true", help="one row per method, its trial seeds pooled")
+    ap.add_argument("--violations", action="store_true",
+                    help="with the same pooling: who walks into whom, from where, and the collision-course time")
     args = ap.parse_args(argv)
-    if args.pool:
-        return main_pool(args.files)
+    if args.pool or args.violations:
+        return main_pool(args.files, violations=args.violations)
     print("| method | <1.0 p/m² | =1.0 p/m² | >1.0 p/m² |")
     print("| --- | --- | --- | --- |")
     print("| paper (360 trials, IsaacGym) | 96 % / 11.28 (2.32) / – | 90 % / 13.25 (5.37) / – | 73 % / 16.32 (6.94) / – |")

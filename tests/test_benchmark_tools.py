@@ -255,3 +255,42 @@ def test_results_table_pools_seeds_against_hand_counts(tmp_path, capsys):
         rt.main(["--pool", str(d / "pol_seed0.json"), str(d / "pol_seed2.json")])
     with pytest.raises(SystemExit, match="trial seed repeated"):
         rt.main(["--pool", str(d / "pol_seed1.json"), str(d / "pol_seed1.json")])
+
+
+def _encounter(density, *, initiator=None, sector=None, seen_s=None, robot_mps=None, closing_mps=None,
+               course_s=0.0, episode_s=10.0):
+    return {"density": density, "violation": initiator is not None, "violation_initiator": initiator,
+            "violation_sector": sector, "hit_part_last_seen_s": seen_s, "robot_speed_at_violation_mps": robot_mps,
+            "person_approach_mps": closing_mps, "collision_course_time_s": course_s, "episode_time_s": episode_s}
+
+
+def test_results_table_violation_readout_against_hand_counts(tmp_path, capsys):
+    """--violations: who walked into whom and from where, counted by hand, and the collision-course share."""
+    rt = _load("results_table")
+    trials = [_encounter(0.0, course_s=0.0, episode_s=5.0),   # empty hallway: in the mean, not in the share
+              _encounter(1.0, initiator="robot", sector="front", seen_s=0.1, robot_mps=0.9, closing_mps=0.0,
+                         course_s=2.0, episode_s=4.0),
+              _encounter(1.2, initiator="person", sector="side", seen_s=0.5, robot_mps=0.4, closing_mps=1.0,
+                         course_s=1.0, episode_s=6.0),
+              _encounter(1.4, initiator="person", sector="rear", seen_s=None, robot_mps=0.6, closing_mps=0.8,
+                         course_s=3.0, episode_s=8.0),
+              _encounter(1.6, initiator="person", sector="side", seen_s=1.5, robot_mps=0.2, closing_mps=1.2,
+                         course_s=0.0, episode_s=2.0)]
+    v = rt.violation_readout(trials)
+    assert v["sectors"] == {"robot": {"front": 1, "side": 0, "rear": 0}, "person": {"front": 0, "side": 2, "rear": 1}}
+    assert v["person_seen_within_1s"] == 1                 # 0.5 s only: never seen and 1.5 s ago do not count
+    assert v["person_robot_speed_median_mps"] == pytest.approx(0.4)     # median of 0.4, 0.6, 0.2
+    assert v["person_closing_speed_median_mps"] == pytest.approx(1.0)   # median of 1.0, 0.8, 1.2
+    assert v["collision_course_mean_s"] == pytest.approx(6.0 / 5)
+    assert v["collision_course_share_crowded"] == pytest.approx(6.0 / 20.0)
+    path = tmp_path / "pol_seed0.json"
+    path.write_text(json.dumps({"meta": {"seed": 0, "method": "checkpoint:m.pt", "checkpoint_sha256": "ab"},
+                                "trials": trials}))
+    rt.main(["--violations", str(path)])
+    out = capsys.readouterr().out.splitlines()[-1]
+    assert out == "| " + os.path.basename(str(tmp_path)) + "/pol (seeds 0) | 1 (1 / 0 / 0) | 3 (0 / 2 / 1) | 1 " \
+                  "| 0.40 / 1.00 m/s | 1.20 s (30 %) |"
+    # an evaluation older than the collision-course metric reads '–' there, the rest as before
+    for t in trials:
+        del t["collision_course_time_s"]
+    assert rt.violation_readout(trials)["collision_course_mean_s"] is None
