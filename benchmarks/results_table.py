@@ -16,8 +16,8 @@ checkpoint_sha256 and method) at distinct trial seeds.
 With --violations (the same pooling): who walks into whom, the columns of train/RESULTS.md's readouts of the
 violations. Robot- and person-initiated violations by where on the robot they landed (front / side / rear), how many
 of the person-initiated ones hit a part seen within 1 s before, the median robot speed and walker closing speed at
-them, and the time someone is on a collision course with the robot (mean per trial, and its share of the trial time
-in the trials with people).
+them, and the time someone is on a collision course with the robot (mean per trial, and over the trials with people
+the summed time on a course over their summed episode time).
 """
 import argparse
 import json
