@@ -129,7 +129,7 @@ def main_pool(paths, violations: bool = False):
     if violations:
         print("| method | robot-initiated (front / side / rear) | person-initiated (front / side / rear) "
               "| person-initiated, the hit part seen within 1 s | robot speed / walker closing speed at them "
-              "(median) | on a collision course per trial (share of the time with people) |")
+              "(median) | on a collision course per trial (share of the summed time of the trials with people) |")
         print("| --- | --- | --- | --- | --- | --- |")
     else:
         print("| method | success <1 / =1 / >1 p/m^2 | goal reached | time to goal [s] | timeouts <1.0 "
