@@ -4,7 +4,9 @@
         --b benchmarks/results/eval/baseline_social_force_{cpu360,seed1_cpu360}.json
 
 Each file is one evaluation at one trial seed; A's and B's files are paired trial by trial on (seed, trial),
-so give both methods the same seeds. Prints a markdown table; --out writes the numbers as JSON.
+so give both methods the same seeds. A side's files must hold one policy: the same checkpoint digest
+(checkpoint_sha256, whatever the file was called), or the same baseline. Each side is named by its method and, for a
+checkpoint, the first 8 hex digits of its digest. Prints a markdown table; --out writes the numbers as JSON.
 """
 import argparse
 import datetime
@@ -17,18 +19,35 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from warpcrowd import stats  # noqa: E402
 
 
+def policy_key(meta: dict, path: str) -> str:
+    """What identifies a file's policy: its checkpoint's sha256 where it has one (the same weights under two file
+    names are one policy), else its method (a baseline and its parameters)."""
+    sha = meta.get("checkpoint_sha256")
+    if isinstance(sha, list):          # an ensemble: its members' digests in order
+        sha = "+".join(sha)
+    return sha or str(meta.get("method", path))
+
+
 def load(paths):
-    trials, names, sources = [], set(), []
+    """One side's trials over its trial-seed files; the files must hold one policy."""
+    trials, names, keys, sources = [], set(), set(), []
     for p in paths:
         d = json.load(open(p))
         trials += d["trials"]
         m = d["meta"]
-        names.add(m.get("method", p))
-        sources.append({"file": p, **{k: m.get(k) for k in ("method", "seed", "device", "card", "date", "command")}})
+        names.add(str(m.get("method", p)))
+        keys.add(policy_key(m, p))
+        sources.append({"file": p, **{k: m.get(k) for k in
+                                      ("method", "checkpoint_sha256", "seed", "device", "card", "date", "command")}})
+    if len(keys) != 1:
+        raise SystemExit(f"the files {list(paths)} hold different policies {sorted(keys)}: give each side one policy")
     seeds = [t["seed"] for t in trials]
     if len(set(zip(seeds, (t["trial"] for t in trials)))) != len(trials):
         raise SystemExit(f"the same (seed, trial) appears twice in {list(paths)}: one file per trial seed")
-    return trials, " + ".join(sorted(names)), sources
+    key = keys.pop()
+    # two checkpoints both named model_50.pt are told apart by their sha256's first 8 hex digits
+    label = " + ".join(sorted(names)) + (f" (sha256 {key[:8]})" if key not in names else "")
+    return trials, label, sources
 
 
 def _p(p):

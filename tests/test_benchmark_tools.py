@@ -294,3 +294,34 @@ def test_results_table_violation_readout_against_hand_counts(tmp_path, capsys):
     for t in trials:
         del t["collision_course_time_s"]
     assert rt.violation_readout(trials)["collision_course_mean_s"] is None
+
+
+def _eval_file(path, seed, successes, *, method="checkpoint:model_50.pt", sha="ab" * 32):
+    trials = [{"seed": seed, "trial": i, "bin": "=1.0", "density": 1.0, "layout": i % 3, "episode": i,
+               "rng_key": 1000 + i, "success": s} for i, s in enumerate(successes)]
+    meta = {"seed": seed, "method": method, "checkpoint_sha256": sha}
+    path.write_text(json.dumps({"meta": meta, "trials": trials}))
+    return str(path)
+
+
+def test_compare_cli_names_each_side_by_its_weights_and_refuses_a_mixed_side(tmp_path, capsys):
+    """benchmarks/compare.py: two checkpoints both named model_50.pt are told apart by their digests; a side whose
+    files hold two policies is refused; the same weights under two file names are one policy."""
+    cmp = _load("compare")
+    a = [_eval_file(tmp_path / f"a{s}.json", s, [True] * 6 + [False] * 2, sha="ab" * 32) for s in (0, 1)]
+    b = [_eval_file(tmp_path / f"b{s}.json", s, [True] * 4 + [False] * 4, sha="cd" * 32) for s in (0, 1)]
+    res = cmp.main(["--a", *a, "--b", *b])
+    head = capsys.readouterr().out.splitlines()[0]
+    assert head.startswith("A = checkpoint:model_50.pt (sha256 abababab), B = checkpoint:model_50.pt (sha256 cdcdcdcd)")
+    assert (res["=1.0"]["n"], res["=1.0"]["a_only"], res["=1.0"]["b_only"]) == (16, 4, 0)   # trials 4-5 per seed
+    mixed = [a[0], _eval_file(tmp_path / "x1.json", 1, [True] * 8, sha="ef" * 32)]
+    with pytest.raises(SystemExit, match="different policies"):
+        cmp.main(["--a", *mixed, "--b", *b])
+    renamed = [a[0], _eval_file(tmp_path / "r1.json", 1, [True] * 8, method="checkpoint:look_tied.pt", sha="ab" * 32)]
+    cmp.main(["--a", *renamed, "--b", *b])
+    head = capsys.readouterr().out.splitlines()[0]
+    assert head.startswith("A = checkpoint:look_tied.pt + checkpoint:model_50.pt (sha256 abababab)")
+    # a baseline has no checkpoint: its method is its identity, printed as it is
+    base = [_eval_file(tmp_path / f"f{s}.json", s, [False] * 8, method="baseline:freeze", sha=None) for s in (0, 1)]
+    cmp.main(["--a", *base, "--b", *b])
+    assert capsys.readouterr().out.splitlines()[0].startswith("A = baseline:freeze, B = ")
