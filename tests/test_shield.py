@@ -184,3 +184,71 @@ def test_the_drive_receives_the_shielded_command():
     assert torch.linalg.norm(wp.to_torch(off.world.cmd_vel), dim=-1).tolist() == pytest.approx([1.2, 1.2], abs=1e-4)
     with pytest.raises(ValueError, match="shield.enabled needs the depth camera"):
         WarpCrowdEnv(cfg, render_depth=False)
+
+
+def _allowed_toward(sh, dist_m):
+    """The command's allowed speed toward a fresh point at dist_m from the axis (one control step of age)."""
+    return float(allowed_closing_speed(torch.tensor(dist_m - sh.robot_radius_m), V_C, A, 1.0 * T, T)) - sh.lag_mps
+
+
+def test_slide_keeps_the_motion_along_a_leg_and_takes_out_the_closing_part():
+    """A leg 0.6 m ahead, the command 1.0 m/s ahead and 0.5 m/s left: scaling shrinks both parts, sliding takes
+    the forward part down to the allowed speed (written out here from the closed form) and keeps the 0.5 m/s left."""
+    _, sh = make_shield()
+    pts, valid, age = torch.tensor([[[0.6, 0.0]]]), torch.ones(1, 1, dtype=torch.bool), torch.full((1, 1), T)
+    cmd = torch.tensor([[1.0, 0.5]])
+    a = _allowed_toward(sh, 0.6)
+    assert 0.2 < a < 0.8
+    slid = sh.slide(cmd, pts, valid, age)
+    assert slid[0].tolist() == pytest.approx([a, 0.5], abs=1e-5)
+    assert float(sh.scale(slid, pts, valid, age)) == pytest.approx(1.0)       # nothing left to scale (in view)
+    k = float(sh.scale(cmd, pts, valid, age))
+    assert k == pytest.approx(a / 1.0, abs=1e-5)                               # scaling: 0.5 k to the left
+    # head-on the two agree; a point behind the motion, or an invalid one, changes nothing
+    head_on = torch.tensor([[1.0, 0.0]])
+    assert sh.slide(head_on, pts, valid, age)[0].tolist() == pytest.approx([a, 0.0], abs=1e-5)
+    assert sh.slide(cmd, -pts, valid, age)[0].tolist() == pytest.approx([1.0, 0.5])
+    assert sh.slide(cmd, pts, ~valid, age)[0].tolist() == pytest.approx([1.0, 0.5])
+
+
+def test_slide_then_scale_meets_every_limit():
+    """Random crowds of points and random commands: after slide and scale every valid point's closing speed is
+    within its limit, as after scale alone; and sliding keeps at least as much speed as scaling where one point
+    binds."""
+    torch.manual_seed(0)
+    _, sh = make_shield(num_worlds=64)
+    N, P = 64, 12
+    ang = torch.rand(N, P) * 2 * math.pi
+    r = 0.35 + 2.0 * torch.rand(N, P)
+    pts = torch.stack([r * torch.cos(ang), r * torch.sin(ang)], -1)
+    valid = torch.rand(N, P) < 0.8
+    age = T * (1 + torch.randint(0, 4, (N, P)).float())
+    cmd = (torch.rand(N, 2) * 2 - 1) * 1.2
+    out = sh.slide(cmd, pts, valid, age)
+    out = out * sh.scale(out, pts, valid, age)[:, None]
+    allowed, d = sh.allowed(pts, age)
+    closing = (pts * out[:, None, :]).sum(-1) / d
+    assert bool(((closing <= allowed.clamp(min=0.0) + 1e-5) | ~valid).all())
+    one = torch.tensor([[[0.8, 0.0]]]).expand(N, 1, 2)
+    ones, age1 = torch.ones(N, 1, dtype=torch.bool), torch.full((N, 1), T)
+    fwd = cmd.abs() * torch.tensor([1.0, 0.3])                      # ahead, a little left: in view
+    slid = sh.slide(fwd, one, ones, age1)
+    slid = slid * sh.scale(slid, one, ones, age1)[:, None]
+    scaled = fwd * sh.scale(fwd, one, ones, age1)[:, None]
+    assert bool((torch.linalg.norm(slid, dim=-1) >= torch.linalg.norm(scaled, dim=-1) - 1e-6).all())
+
+
+def test_mode_is_checked_and_the_drive_receives_the_slid_command():
+    with pytest.raises(ConfigError, match=r"shield.mode='brake' is unknown; allowed \['scale', 'slide'\]"):
+        ShieldConfig(mode="brake")
+    from warpcrowd.task import WarpCrowdEnv
+
+    cfg = WarpCrowdConfig(num_envs=2, device="cpu", scene=SceneConfig(num_layouts=3),
+                          crowd=CrowdConfig(max_pedestrians=4, density_ppm2=0.0),
+                          shield=ShieldConfig(enabled=True, mode="slide"))
+    e = WarpCrowdEnv(cfg)
+    a = torch.tensor([[1.0, 0.0, 0.0], [1.0, 1.0, 0.0]])           # full speed; heading +pi = backwards (blind)
+    e.step(a)
+    speed = torch.linalg.norm(wp.to_torch(e.world.cmd_vel), dim=-1)
+    assert float(speed[1]) == pytest.approx(0.45, abs=1e-4)
+    assert float(speed[0]) == pytest.approx(1.2 * float(e.shield.last_scale[0]), abs=1e-4)

@@ -385,6 +385,9 @@ class ConstraintConfig(_Validated):
         _check("constraint.multiplier_max", self.multiplier_max, 0.0, 1e4)
 
 
+SHIELD_MODES = ("scale", "slide")
+
+
 @dataclass
 class ShieldConfig(_Validated):
     """Speed and separation monitoring on the robot's own depth cameras (warpcrowd/shield.py; off by default,
@@ -393,9 +396,12 @@ class ShieldConfig(_Validated):
     Every control step the commanded velocity is scaled down (direction kept) until its speed toward every
     obstacle point of the depth history is at most sqrt(v_c^2 + 2 a (s - s_0)^+) at separation s (ISO/TS 15066
     speed and separation monitoring with a power-and-force-limited contact speed v_c), and to ``blind_speed_mps``
-    when the commanded direction is outside every camera's horizontal field of view."""
+    when the commanded direction is outside every camera's horizontal field of view. With ``mode="slide"`` the
+    excess speed toward the worst points is first taken out of the command (its motion along them is kept, the
+    robot slides past instead of braking), and only what still breaks a limit is scaled."""
 
     enabled: bool = False
+    mode: str = "scale"                   # "scale": the whole command shrinks; "slide": the closing part first
     contact_speed_mps: float = 0.45       # v_c: ISO/TS 15066 Annex A transient contact speed F / sqrt(mu k):
                                           # 130 N / sqrt(26 kg x 2857 N/m) = 0.48 m/s (whole-body reduced mass)
     blind_speed_mps: float = 0.45         # top speed in a direction no camera sees
@@ -407,6 +413,8 @@ class ShieldConfig(_Validated):
 
     def validate(self):
         _check_bool("shield.enabled", self.enabled)
+        if self.mode not in SHIELD_MODES:
+            raise ConfigError(f"shield.mode={self.mode!r} is unknown; allowed {list(SHIELD_MODES)}")
         _check("shield.contact_speed_mps", self.contact_speed_mps, 0.0, 5.0)
         _check("shield.blind_speed_mps", self.blind_speed_mps, 0.0, 5.0)
         _check("shield.braking_accel_mps2", self.braking_accel_mps2, 0.0, 50.0, lo_open=True)

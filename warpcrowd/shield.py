@@ -23,7 +23,11 @@ applies both to whatever commands the robot (a policy, a baseline), using only w
 3. A commanded direction outside every camera's horizontal field of view is limited to ``blind_speed_mps``.
 
 The command is scaled by the largest factor in [0, 1] that meets every limit; its direction and the yaw
-command are kept. Written in torch on the depth history (no new kernel): it is a reduction over the pixels the
+command are kept. With ``mode="slide"`` (after the sliding contact controller of Paez-Granados et al. 2022, which
+the paper cites) the excess speed toward the worst point is first taken out of the command, ``SLIDE_PASSES``
+times: v <- v - (v . n - v_allow)^+ n. The command keeps its motion along the obstacle, so the robot slides past a
+leg instead of braking in front of it; the scaling then meets whatever limit that leaves broken (another point,
+a blind direction). Written in torch on the depth history (no new kernel): it is a reduction over the pixels the
 policy already reads, runs on either device, and stays outside the CUDA graph of the physics.
 """
 
@@ -45,6 +49,9 @@ def allowed_closing_speed(separation_m: torch.Tensor, contact_speed_mps: float, 
     gap = (separation_m - standoff_m).clamp(min=0.0)
     aT = braking_accel_mps2 * reaction_s
     return torch.sqrt(aT * aT + contact_speed_mps ** 2 + 2.0 * braking_accel_mps2 * gap) - aT
+
+
+SLIDE_PASSES = 3     # worst points taken out one after another; the scaling after them meets every limit anyway
 
 
 class SeparationShield:
@@ -105,14 +112,35 @@ class SeparationShield:
         N = z.shape[0]
         return torch.stack([x, y], -1).reshape(N, -1, 2), valid.reshape(N, -1), age.reshape(N, -1)
 
+    def allowed(self, points: torch.Tensor, age_s: torch.Tensor) -> torch.Tensor:
+        """(The command's allowed speed toward each point [m/s], negative where it must back away; the points'
+        distances from the robot's axis [m])."""
+        cfg = self.cfg
+        d = torch.linalg.norm(points, dim=-1).clamp(min=1e-6)
+        return allowed_closing_speed(d - self.robot_radius_m, cfg.contact_speed_mps, cfg.braking_accel_mps2,
+                                     cfg.person_speed_mps * age_s, self.step_dt) - self.lag_mps, d
+
+    def slide(self, cmd_vel_robot: torch.Tensor, points: torch.Tensor, valid: torch.Tensor,
+              age_s: torch.Tensor) -> torch.Tensor:
+        """The command (N, 2) [m/s, robot frame] with the excess speed toward the worst valid point removed,
+        ``SLIDE_PASSES`` times (a new tensor; the limits still need :meth:`scale`)."""
+        allowed, d = self.allowed(points, age_s)
+        allowed = allowed.clamp(min=0.0)
+        n = points / d[..., None]                                                    # unit directions (N, P, 2)
+        v = cmd_vel_robot.clone()
+        for _ in range(SLIDE_PASSES):
+            excess = torch.where(valid, (n * v[:, None, :]).sum(-1) - allowed, torch.full_like(allowed, -math.inf))
+            worst, idx = excess.max(dim=1)
+            n_worst = torch.gather(n, 1, idx[:, None, None].expand(-1, 1, 2))[:, 0]
+            v = v - worst.clamp(min=0.0)[:, None] * n_worst
+        return v
+
     def scale(self, cmd_vel_robot: torch.Tensor, points: torch.Tensor, valid: torch.Tensor,
               age_s: torch.Tensor) -> torch.Tensor:
         """Largest factor in [0, 1] for each command (N, 2) [m/s, robot frame] that meets every limit."""
         cfg = self.cfg
-        d = torch.linalg.norm(points, dim=-1).clamp(min=1e-6)
+        allowed, d = self.allowed(points, age_s)
         closing = (points * cmd_vel_robot[:, None, :]).sum(-1) / d                   # v . n [m/s]
-        allowed = allowed_closing_speed(d - self.robot_radius_m, cfg.contact_speed_mps, cfg.braking_accel_mps2,
-                                        cfg.person_speed_mps * age_s, self.step_dt) - self.lag_mps
         ratio = torch.where(valid & (closing > 1e-6), allowed.clamp(min=0.0) / closing.clamp(min=1e-6),
                             torch.full_like(closing, math.inf))
         k = ratio.min(dim=1).values.clamp(max=1.0)
@@ -123,14 +151,23 @@ class SeparationShield:
         return torch.where(blind, torch.minimum(k, k_blind), k)
 
     def apply(self, cmd_vel_world: torch.Tensor, pose: torch.Tensor, depth_5d: torch.Tensor) -> torch.Tensor:
-        """Scale ``cmd_vel_world`` (N, 2) in place; returns the factors (N,) (also kept as ``last_scale``, and
-        ``last_active``: the worlds whose command was scaled down by more than 0.1 %)."""
+        """Limit ``cmd_vel_world`` (N, 2) in place; returns the speed factors |v_out| / |v_in| (N,) (also kept as
+        ``last_scale``, and ``last_active``: the worlds whose command changed by more than 0.1 % of its speed)."""
         c, s = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
         v = cmd_vel_world
         v_robot = torch.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], -1)
         pts, valid, age = self.obstacle_points(depth_5d, pose)
-        k = self.scale(v_robot, pts, valid, age)
-        cmd_vel_world.mul_(k[:, None])
-        self.last_scale = k
-        self.last_active = k < 0.999
-        return k
+        if self.cfg.mode == "scale":
+            k = self.scale(v_robot, pts, valid, age)
+            cmd_vel_world.mul_(k[:, None])
+            self.last_scale = k
+            self.last_active = k < 0.999
+            return k
+        slid = self.slide(v_robot, pts, valid, age)
+        out = slid * self.scale(slid, pts, valid, age)[:, None]
+        speed = torch.linalg.norm(v_robot, dim=-1)
+        self.last_scale = torch.where(speed > 1e-9, torch.linalg.norm(out, dim=-1) / speed.clamp(min=1e-9),
+                                      torch.ones_like(speed))
+        self.last_active = torch.linalg.norm(out - v_robot, dim=-1) > 1e-3 * speed
+        cmd_vel_world.copy_(torch.stack([c * out[:, 0] - s * out[:, 1], s * out[:, 0] + c * out[:, 1]], -1))
+        return self.last_scale
