@@ -55,7 +55,7 @@ SLIDE_PASSES = 3     # worst points taken out one after another; the scaling aft
 
 
 class SeparationShield:
-    """Scales the commanded velocity of every world (see the module docstring)."""
+    """Limits the commanded velocity of every world: scaled, or slid and then scaled (see the module docstring)."""
 
     def __init__(self, cfg: WarpCrowdConfig, num_worlds: int, device):
         self.cfg: ShieldConfig = cfg.shield
@@ -112,7 +112,7 @@ class SeparationShield:
         N = z.shape[0]
         return torch.stack([x, y], -1).reshape(N, -1, 2), valid.reshape(N, -1), age.reshape(N, -1)
 
-    def allowed(self, points: torch.Tensor, age_s: torch.Tensor) -> torch.Tensor:
+    def allowed(self, points: torch.Tensor, age_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(The command's allowed speed toward each point [m/s], negative where it must back away; the points'
         distances from the robot's axis [m])."""
         cfg = self.cfg
