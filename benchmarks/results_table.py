@@ -45,6 +45,12 @@ def pool_key(path: str) -> str:
     return os.path.join(os.path.basename(os.path.dirname(os.path.abspath(path))), stem)
 
 
+def _median(xs):
+    """The median of the values that are not None, or None if there is none."""
+    xs = [x for x in xs if x is not None]
+    return statistics.median(xs) if xs else None
+
+
 def pooled(trials: list[dict]) -> dict:
     """The RESULTS study columns over one method's trials (all seeds together)."""
     out = {"n": len(trials), "bins": {}}
@@ -61,10 +67,8 @@ def pooled(trials: list[dict]) -> dict:
     out["violations_robot"] = sum(x["violation_initiator"] == "robot" for x in violations)
     out["violations_person"] = sum(x["violation_initiator"] == "person" for x in violations)
     out["violations_inattentive"] = sum(x["hit_person"] == "inattentive" for x in violations)
-    offsets = [x["offset_to_traffic_side_m"] for x in trials if x.get("offset_to_traffic_side_m") is not None]
-    out["offset_to_traffic_side_median_m"] = statistics.median(offsets) if offsets else None
-    cmds = [x["cmd_toward_after_seen_mps"] for x in trials if x.get("cmd_toward_after_seen_mps") is not None]
-    out["cmd_toward_after_seen_median_mps"] = statistics.median(cmds) if cmds else None
+    out["offset_to_traffic_side_median_m"] = _median([x.get("offset_to_traffic_side_m") for x in trials])
+    out["cmd_toward_after_seen_median_mps"] = _median([x.get("cmd_toward_after_seen_mps") for x in trials])
     return out
 
 
@@ -87,9 +91,6 @@ SEEN_WITHIN_S = 1.0
 
 def violation_readout(trials: list[dict]) -> dict:
     """The --violations columns over one method's trials (all seeds together)."""
-    def median(xs):
-        xs = [x for x in xs if x is not None]
-        return statistics.median(xs) if xs else None
     viol = [x for x in trials if x["violation"]]
     by = {who: [x for x in viol if x["violation_initiator"] == who] for who in ("robot", "person")}
     person = by["person"]
@@ -100,8 +101,8 @@ def violation_readout(trials: list[dict]) -> dict:
         "sectors": {who: {k: sum(x["violation_sector"] == k for x in v) for k in SECTORS} for who, v in by.items()},
         "person_seen_within_1s": sum(x["hit_part_last_seen_s"] is not None
                                      and x["hit_part_last_seen_s"] <= SEEN_WITHIN_S for x in person),
-        "person_robot_speed_median_mps": median([x["robot_speed_at_violation_mps"] for x in person]),
-        "person_closing_speed_median_mps": median([x["person_approach_mps"] for x in person]),
+        "person_robot_speed_median_mps": _median([x["robot_speed_at_violation_mps"] for x in person]),
+        "person_closing_speed_median_mps": _median([x["person_approach_mps"] for x in person]),
         "collision_course_mean_s": (statistics.mean(x["collision_course_time_s"] for x in trials)
                                     if has_course else None),
         "collision_course_share_crowded": (sum(x["collision_course_time_s"] for x in crowded) / crowded_time_s
