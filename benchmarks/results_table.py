@@ -10,8 +10,9 @@ With --pool: one row per method, its trial seeds pooled, the columns of train/RE
 goal rate per bin, mean time to goal per bin, the timeout rate below 1.0 p/m^2, violations started by the robot /
 by a person (and how many hit an inattentive walker), the median offset to the traffic side, and the median command
 toward a person after the last sighting. A method is the file's name without its ``_seed<N>`` part, in its folder
-(benchmarks/gpu_eval_seeds.sh writes NAME_seedN.json); files pooled together must hold one policy (the same
-checkpoint_sha256 and method) at distinct trial seeds.
+(benchmarks/gpu_eval_seeds.sh writes NAME_seedN.json); files pooled together must hold one policy at distinct trial
+seeds, told apart as benchmarks/compare.py does (the checkpoint's digest, whatever the file was called, else the
+baseline and its parameters).
 
 With --violations (the same pooling): who walks into whom, the columns of train/RESULTS.md's readouts of the
 violations. Robot- and person-initiated violations by where on the robot they landed (front / side / rear), how many
@@ -22,9 +23,13 @@ the summed time on a course over their summed episode time).
 import argparse
 import json
 import os
+import pathlib
 import re
 import statistics
 import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from compare import policy_key  # noqa: E402  (one definition of "the same policy" for both tools)
 
 BINS = ("<1.0", "=1.0", ">1.0")
 
@@ -143,10 +148,10 @@ def main_pool(paths, violations: bool = False):
             d = json.load(open(path))
             m = d["meta"]
             seeds.append(m.get("seed"))
-            policies.add((m.get("method"), m.get("checkpoint_sha256")))
+            policies.add(policy_key(m, path))
             trials += d["trials"]
         if len(policies) != 1:
-            raise SystemExit(f"{key}: the files {files} hold different policies {sorted(map(str, policies))}")
+            raise SystemExit(f"{key}: the files {files} hold different policies {sorted(policies)}")
         if len(set(seeds)) != len(seeds):
             raise SystemExit(f"{key}: trial seed repeated in {files} (seeds {seeds}): one file per trial seed")
         if violations:

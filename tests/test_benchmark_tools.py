@@ -255,6 +255,12 @@ def test_results_table_pools_seeds_against_hand_counts(tmp_path, capsys):
         rt.main(["--pool", str(d / "pol_seed0.json"), str(d / "pol_seed2.json")])
     with pytest.raises(SystemExit, match="trial seed repeated"):
         rt.main(["--pool", str(d / "pol_seed1.json"), str(d / "pol_seed1.json")])
+    # the same weights under another file name are the same policy (compare.py's rule): pooled, not refused
+    renamed = json.loads((d / "pol_seed1.json").read_text())
+    renamed["meta"]["method"] = "checkpoint:model_50_copy.pt"
+    (d / "pol_seed1.json").write_text(json.dumps(renamed))
+    rt.main(["--pool", str(d / "pol_seed0.json"), str(d / "pol_seed1.json")])
+    assert capsys.readouterr().out.splitlines()[-1].startswith("| yield/pol (seeds 0,1; 8 trials) | 66.7 / 50.0 / 33.3 % |")
 
 
 def _encounter(density, *, initiator=None, sector=None, seen_s=None, robot_mps=None, closing_mps=None,
