@@ -510,6 +510,9 @@ class TrainConfig(_Validated):
     mixed_precision: bool = False
     # The actor also reads the critic's privileged group (the nearest people's positions and velocities in the
     # robot frame, all around): a teacher / upper bound on what better sensing could give, not deployable.
+    # Train it on the densities it will meet: empty slots read as a person at (10, 10) m standing still, and a
+    # teacher trained at 1.0 p/m^2 alone never moved in an empty hallway (train/RESULTS.md, "Is sensing the limit
+    # of the best recipe?").
     privileged_actor: bool = False
     # Mirror symmetry (warpcrowd.mirror through rsl-rl's Symmetry extension; Mittal et al., ICRA 2024): every
     # mini-batch also holds its mirror image (the same transitions reflected: a crowd that keeps to the other
