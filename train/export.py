@@ -26,13 +26,17 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from warpcrowd.cli import StrictParser, run_main  # noqa: E402
 
 
-def main(argv=None):
+def parse(argv=None):
     p = StrictParser(description=__doc__)
     p.add_argument("--checkpoint", required=True, nargs="+",
                    help="checkpoint(s); several: export their ensemble, the mean of their actions")
     p.add_argument("--out", required=True)
     p.add_argument("--mirror", action="store_true", help="export the policy's mirror image (for left-hand traffic)")
-    args = p.parse_args(argv)
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse(argv)
     import torch
 
     from warpcrowd.checkpoint import load_checkpoint, stored_warpcrowd_cfg
