@@ -354,3 +354,37 @@ def test_collision_course_reward_reads_the_walkers_velocities(monkeypatch):
         assert float((frozen * keep).max()) < 0.3      # a standing robot closes on nobody by itself
         charged_standing += float(-seen["collision_course"][keep].sum())
     assert charged_standing > 0.0                               # walkers heading for the standing robot were charged
+
+
+def test_progress_reward_sums_to_the_net_progress_and_waiting_costs_nothing(monkeypatch):
+    """The progress term pays each step's gain in arc length along the path: over forward, backward and standing
+    phases the terms sum to the net progress read from the robot's pose (telescoping), and a robot standing
+    behind the furthest point it reached is charged nothing (before 2026-12-24 the gain was measured from that
+    furthest point, so waiting one path point behind cost 0.25 m of progress on every step)."""
+    from warpcrowd.config import RewardConfig
+    from warpcrowd.task import WarpCrowdEnv
+
+    off = {f: 0.0 for f in ("path_deviation", "disturbance", "violation", "goal", "time", "action_rate")}
+    env = WarpCrowdEnv(small_cfg(num_envs=1, peds=2, density=0.0, reward=RewardConfig(progress=1.0, **off)),
+                       render_depth=False)
+    seen = _spy_reward_terms(monkeypatch)
+    arc = lambda: float(env._path_progress(env.robot_pose()[0][:, :2])[1][0])  # noqa: E731
+    s0, paid, still, furthest = arc(), 0.0, [], 0.0
+    for phase, steps in (("forward", 20), ("back", 16), ("stand", 14)):
+        for _ in range(steps):
+            g = env.get_observations()["state"][0, 7:9]           # unit vector to the goal, robot frame
+            heading = float(torch.atan2(g[1], g[0])) / np.pi + (1.0 if phase == "back" else 0.0)
+            heading = (heading + 1.0) % 2.0 - 1.0
+            speed = -1.0 if phase == "stand" else 1.0
+            _, rew, dones, _ = env.step(torch.tensor([[speed, heading, 0.0]]))
+            assert int(dones[0]) == 0, "the episode must not end in this test"
+            assert float(rew[0]) == pytest.approx(float(seen["progress"][0]), abs=1e-6)
+            paid += float(rew[0])
+            furthest = max(furthest, arc())
+            if phase == "stand":
+                still.append(float(rew[0]))
+    s_end = arc()
+    assert s_end > s0 + 0.3, "the robot must have made net progress"
+    assert s_end < furthest - 0.2, "and stand behind the furthest point it reached"
+    assert paid == pytest.approx(s_end - s0, abs=1e-5)
+    assert still[-6:] == [0.0] * 6, still                         # at rest behind its furthest point

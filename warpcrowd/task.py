@@ -117,7 +117,7 @@ class WarpCrowdEnv(VecEnv):
         self._num_episodes = self.path_geometry.num_episodes
         self.episode_length_buf = torch.zeros(N, dtype=torch.long, device=dev)
         self.path_idx = torch.zeros(N, dtype=torch.long, device=dev)
-        self.progress_m = torch.zeros(N, device=dev)
+        self.path_s_m = torch.zeros(N, device=dev)        # arc length along the path at the previous step [m]
         self.prev_actions = torch.zeros((N, 3), device=dev)
         self.actions = torch.zeros((N, 3), device=dev)
         self._pending_actions = torch.zeros((N, 3), device=dev)   # randomization.action_latency_prob
@@ -172,7 +172,7 @@ class WarpCrowdEnv(VecEnv):
         self._episode_row = torch.where(m, lay * self._num_episodes + epi,
                                         getattr(self, "_episode_row", lay * self._num_episodes + epi))
         self.path_idx = torch.where(m, torch.zeros_like(self.path_idx), self.path_idx)
-        self.progress_m = torch.where(m, torch.zeros_like(self.progress_m), self.progress_m)
+        self.path_s_m = torch.where(m, torch.zeros_like(self.path_s_m), self.path_s_m)   # spawned at the path's start
         self.episode_length_buf = torch.where(m, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
         self.prev_actions = torch.where(m[:, None], torch.zeros_like(self.prev_actions), self.prev_actions)
         self._pending_actions = torch.where(m[:, None], torch.zeros_like(self._pending_actions), self._pending_actions)
@@ -270,7 +270,7 @@ class WarpCrowdEnv(VecEnv):
         blind = None
         if cfg.reward.blind_motion != 0.0:
             blind = reward_terms.blind_speed(vel[:, :2], pose[:, 2], self._cam_yaw, 0.5 * self.depth.rig.hfov_rad)
-        ctx = reward_terms.StepContext(progress_delta_m=(s - self.progress_m).clamp(-1.0, 1.0), path_distance_m=dev_m,
+        ctx = reward_terms.StepContext(progress_delta_m=(s - self.path_s_m).clamp(-1.0, 1.0), path_distance_m=dev_m,
                                        force_ratio=ratio, violation=violation, reached=reached,
                                        actions=self.actions, prev_actions=self.prev_actions,
                                        closing_speed_mps=closing, collision_course_mps=course,
@@ -281,7 +281,10 @@ class WarpCrowdEnv(VecEnv):
             terms["violation_multiplier"] = self.constraint.penalty(violation)
             rew = self.constraint.scale(rew + terms["violation_multiplier"])
         rew = torch.where(blowup, torch.zeros_like(rew), rew)
-        self.progress_m = torch.maximum(self.progress_m, s)
+        # this step's gain against the previous step's arc length, so an episode's progress terms sum to its net
+        # progress and backing off costs once, not on every step until regained (until 2026-12-24 the gain was
+        # measured from the furthest point reached: 0.5 reward a step for a robot waiting one path point behind)
+        self.path_s_m = s
         self.prev_actions = self.actions
         self.last_violation, self.last_reached, self.last_blowup = violation, reached & ~violation, blowup
         terminated = (violation | reached) & ~blowup
@@ -297,8 +300,8 @@ class WarpCrowdEnv(VecEnv):
         side = -self.path_geometry.astar_offset_m(pose[:, :2], self._episode_row) * wp.to_torch(w.world_lane_side)
         self.ep["side_offset_sum_m"] += side * moving
         self.ep["moving_steps"] += moving
-        for k, v in terms.items():
-            self._reward_sum[k] += v.mean()
+        for k, v in terms.items():      # a blown-up world's terms read a non-finite state: left out, like its reward
+            self._reward_sum[k] += torch.where(blowup, torch.zeros_like(v), v).mean()
         self._accumulate_log(dones & ~blowup, violation, reached, timeout)
         extras = {"time_outs": time_outs, "log": self._maybe_flush_log()}
         # masked reset of finished worlds, then sense the new state
@@ -311,20 +314,22 @@ class WarpCrowdEnv(VecEnv):
 
     # ------------------------------------------------------------------ logging
     def _accumulate_log(self, done, violation, reached, timeout):
+        reached = reached & ~violation      # a violation on the step the goal is reached is a failure there too,
+        timeout = timeout & ~violation & ~reached   # and an episode ends one way only (as the evaluation counts it)
         d = done.float()
         vals = {"success": (~violation).float(), "violation": violation.float(), "goal_reached": reached.float(),
                 "timeout": timeout.float(), "peak_force_N": self.ep["peak_force_N"],
                 "time_in_contact_s": self.ep["contact_s"], "impulse_Ns": self.ep["impulse_Ns"],
                 "density_ppm2": wp.to_torch(self.world.world_density),
                 "density_effective_ppm2": self._effective_density(), "episode_return": self.ep["return"]}
-        for k, v in vals.items():
-            self._log_sum[k] += (v * d).sum()
+        for k, v in vals.items():       # where, not v * d: 0 * NaN is NaN, and a reset world's state may be
+            self._log_sum[k] += torch.where(done, v, torch.zeros_like(v)).sum()
             self._log_cnt[k] += d.sum()
         # Episode/offset_to_traffic_side_m: the mean over an episode's moving steps (the evaluation reports the
         # median), over the finished episodes that moved at all
         dm = d * (self.ep["moving_steps"] > 0).float()
-        self._log_sum["offset_to_traffic_side_m"] += (dm * self.ep["side_offset_sum_m"]
-                                                      / self.ep["moving_steps"].clamp(min=1.0)).sum()
+        mean_side = self.ep["side_offset_sum_m"] / self.ep["moving_steps"].clamp(min=1.0)
+        self._log_sum["offset_to_traffic_side_m"] += torch.where(dm.bool(), mean_side, torch.zeros_like(mean_side)).sum()
         self._log_cnt["offset_to_traffic_side_m"] += dm.sum()
         t = self.episode_length_buf.float() * self.step_dt
         rd = (done & reached).float()
