@@ -11,6 +11,7 @@ checkpoint, the first 8 hex digits of its digest. Prints a markdown table; --out
 import argparse
 import datetime
 import json
+import os
 import pathlib
 import shlex
 import sys
@@ -28,13 +29,42 @@ def policy_key(meta: dict, path: str) -> str:
     return sha or str(meta.get("method", path))
 
 
-def load(paths):
-    """One side's trials over its trial-seed files; the files must hold one policy."""
+def protocol_of(meta: dict) -> dict:
+    """What makes trial k at seed s the same trial in two files besides the trial grid (which the records carry):
+    the hallways (the generator's seed and count, or the stages' file names) and the task's geometry and length.
+    The records' layout and episode indices alone do not tell a ``--layout_seed 0`` run from a ``--layout_seed 1``
+    one."""
+    cfg = meta.get("config") or {}
+    scene, task = cfg.get("scene") or {}, cfg.get("task") or {}
+    return {"scene.layout_seed": scene.get("layout_seed"), "scene.num_layouts": scene.get("num_layouts"),
+            "scene.grid_resolution_m": scene.get("grid_resolution_m"),
+            "scene.stages": sorted(os.path.basename(str(s)) for s in scene.get("stage_paths") or []) or None,
+            "scene.stage_dir": os.path.basename(str(scene["stage_dir"]).rstrip("/")) if scene.get("stage_dir") else None,
+            **{f"task.{k}": task.get(k) for k in ("goal_distance_m", "goal_radius_m", "episode_length_s",
+                                                  "episodes_per_layout", "density_levels_ppm2")}}
+
+
+def check_same_protocol(files_metas: list[tuple[str, dict]]) -> None:
+    """Refuse files whose trials are not the same trials (``protocol_of`` differs), naming the field."""
+    ref_file, ref = files_metas[0][0], protocol_of(files_metas[0][1])
+    for f, m in files_metas[1:]:
+        got = protocol_of(m)
+        differ = [k for k in ref if ref[k] != got[k]]
+        if differ:
+            raise SystemExit("error: not the same trials: " + "; ".join(
+                f"{k} is {ref[k]!r} in {ref_file} and {got[k]!r} in {f}" for k in differ))
+
+
+def load(paths, metas_out: list | None = None):
+    """One side's trials over its trial-seed files; the files must hold one policy. ``metas_out`` collects
+    (file, meta) pairs for ``check_same_protocol``."""
     trials, names, keys, sources = [], set(), set(), []
     for p in paths:
         d = json.load(open(p))
         trials += d["trials"]
         m = d["meta"]
+        if metas_out is not None:
+            metas_out.append((p, m))
         names.add(str(m.get("method", p)))
         keys.add(policy_key(m, p))
         sources.append({"file": p, **{k: m.get(k) for k in
@@ -62,8 +92,10 @@ def main(argv=None):
                     help="the per-trial boolean to compare (default: success)")
     ap.add_argument("--out", help="write the comparison as JSON here")
     args = ap.parse_args(argv)
-    ta, na, sa = load(args.a)
-    tb, nb, sb = load(args.b)
+    metas = []
+    ta, na, sa = load(args.a, metas)
+    tb, nb, sb = load(args.b, metas)
+    check_same_protocol(metas)
     try:
         res = stats.compare(ta, tb, key=args.key)
     except ValueError as e:

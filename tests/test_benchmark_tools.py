@@ -302,10 +302,12 @@ def test_results_table_violation_readout_against_hand_counts(tmp_path, capsys):
     assert rt.violation_readout(trials)["collision_course_mean_s"] is None
 
 
-def _eval_file(path, seed, successes, *, method="checkpoint:model_50.pt", sha="ab" * 32):
+def _eval_file(path, seed, successes, *, method="checkpoint:model_50.pt", sha="ab" * 32, layout_seed=1):
     trials = [{"seed": seed, "trial": i, "bin": "=1.0", "density": 1.0, "layout": i % 3, "episode": i,
                "rng_key": 1000 + i, "success": s} for i, s in enumerate(successes)]
-    meta = {"seed": seed, "method": method, "checkpoint_sha256": sha}
+    config = {"scene": {"num_layouts": 3, "layout_seed": layout_seed, "stage_paths": []},
+              "task": {"goal_distance_m": 5.0, "episodes_per_layout": 32}}
+    meta = {"seed": seed, "method": method, "checkpoint_sha256": sha, "config": config}
     path.write_text(json.dumps({"meta": meta, "trials": trials}))
     return str(path)
 
@@ -331,3 +333,15 @@ def test_compare_cli_names_each_side_by_its_weights_and_refuses_a_mixed_side(tmp
     base = [_eval_file(tmp_path / f"f{s}.json", s, [False] * 8, method="baseline:freeze", sha=None) for s in (0, 1)]
     cmp.main(["--a", *base, "--b", *b])
     assert capsys.readouterr().out.splitlines()[0].startswith("A = baseline:freeze, B = ")
+
+
+def test_compare_cli_refuses_trials_in_other_hallways(tmp_path):
+    """The records' layout and episode indices are the same for every --layout_seed: compare.py reads the hallways
+    (and the task's geometry) from each file's config and refuses a pair that differs, naming the field."""
+    cmp = _load("compare")
+    a = [_eval_file(tmp_path / "a0.json", 0, [True] * 8)]
+    b = [_eval_file(tmp_path / "b0.json", 0, [False] * 8, sha="cd" * 32, layout_seed=0)]
+    with pytest.raises(SystemExit, match="scene.layout_seed is 1 in .*a0.json and 0 in .*b0.json"):
+        cmp.main(["--a", *a, "--b", *b])
+    same = [_eval_file(tmp_path / "c0.json", 0, [False] * 8, sha="cd" * 32)]
+    assert cmp.main(["--a", *a, "--b", *same])["=1.0"]["a_only"] == 8
