@@ -399,6 +399,32 @@ def test_baseline_parameters_are_checked(small_env):
 # ------------------------------------------------------------------------------------------ 5. follow
 
 
+def test_a_blown_up_trial_fails_and_a_violation_at_the_goal_is_no_goal():
+    """Two outcomes the bookkeeping must not hand out: a trial whose physics the NaN guard reset is not a success
+    (nor a time-out or a goal), and one that exceeds 130 N on the step it reaches the goal has not reached it
+    (the env scores that step as a violation; until 2026-12-24 the records called both a success / a goal)."""
+    env = _make_env(num_envs=2, max_peds=1, episode_length_s=15.0)
+    specs = [ev.TrialSpec(0, 0.0, 0, 0, 11), ev.TrialSpec(1, 0.0, 1, 3, 12)]
+    world, radius = env.world, env.cfg.task.goal_radius_m
+    peak, orig, count = wp.to_torch(world.peak_force_N), world.simulate, [0]
+
+    def simulate():
+        count[0] += 1
+        if count[0] == 5:                                       # world 0's robot blows up in its 5th step
+            wp.to_torch(world.state_0.body_q)[env._robot_body_idx[0], 0] = float("nan")
+        orig()
+        _, _, _, path, n = env._path_progress(env.robot_pose()[0][:, :2])
+        goal = path[1, n[1] - 1]
+        if torch.linalg.norm(env.robot_pose()[0][1, :2] - goal) < radius:
+            peak[1] = 500.0                                     # world 1 hits someone as it arrives
+    world.simulate = simulate
+    blown, late = ev.evaluate(env, make_baseline("follow", env), specs, progress=False)["trials"]
+    assert blown["physics_blowup"] and not blown["success"] and not blown["timeout"] and not blown["reached_goal"]
+    assert late["violation"] and not late["success"] and not late["reached_goal"] and late["time_to_goal_s"] is None
+    summary = ev.summarize([blown, late])
+    assert summary["success"] == 0.0 and summary["goal_rate"] == 0.0 and summary["physics_blowups"] == 1
+
+
 def test_follow_reaches_the_goal_in_an_empty_hallway():
     env = _make_env(num_envs=2, max_peds=1, episode_length_s=15.0)
     specs = [ev.TrialSpec(0, 0.0, 0, 0, 11), ev.TrialSpec(1, 0.0, 1, 3, 12)]

@@ -101,10 +101,16 @@ def _assert_outcomes_agree(ours, committed):
     assert ours_only + ref_only <= 12 and mcnemar_exact_p(ours_only, ref_only) >= 0.01, (ours_only, ref_only)
 
 
+def _scored_as_now(b):
+    """A committed record as the evaluation scores it since 2026-12-24: files made before called an arrival on a
+    violating step a goal (with a time); the rollout is the same."""
+    return {**b, "reached_goal": False, "time_to_goal_s": None} if b["violation"] else b
+
+
 def _assert_same_trials(ours, committed):
     """The same draws and rollouts: outcomes equal, measurements within 1e-3."""
     _assert_same_draws(ours, committed)
-    for a, b in zip(ours, committed):
+    for a, b in zip(ours, map(_scored_as_now, committed)):
         for k in ("success", "reached_goal", "violation", "timeout", "contacts"):
             assert a[k] == b[k], (a["trial"], k, a[k], b[k])
         for k in ("time_to_goal_s", "peak_force_N", "impulse_Ns", "path_length_m"):

@@ -388,3 +388,27 @@ def test_progress_reward_sums_to_the_net_progress_and_waiting_costs_nothing(monk
     assert s_end < furthest - 0.2, "and stand behind the furthest point it reached"
     assert paid == pytest.approx(s_end - s0, abs=1e-5)
     assert still[-6:] == [0.0] * 6, still                         # at rest behind its furthest point
+
+
+def test_a_trials_depth_noise_does_not_hang_on_the_batches_before_it():
+    """Evaluation pairs two methods trial by trial, so a trial's sensor noise must be its own: the first frame of a
+    batch of trials is the same after a short batch, after a long one, and as the first batch of a fresh env
+    (the noise is drawn from (seed, world, frame number); the frame numbers used to run on across batches)."""
+    from warpcrowd.task import WarpCrowdEnv
+
+    trial = dict(layout=np.array([1, 0], np.int32), episode=np.array([3, 5], np.int32),
+                 rng_key=np.array([11, 12], np.int64), density=np.array([0.6, 1.0], np.float32))
+    before = dict(layout=np.array([0, 2], np.int32), episode=np.array([0, 1], np.int32),
+                  rng_key=np.array([7, 8], np.int64), density=np.array([1.0, 0.2], np.float32))
+    cfg = small_cfg(num_envs=2, peds=4)
+    cfg.camera.dropout_prob = 0.2                       # plenty of dropped pixels: the noise is visible
+    first = {}
+    for steps_before in (None, 2, 7):
+        env = WarpCrowdEnv(cfg)
+        if steps_before is not None:
+            env.reset_trials(**before)
+            for _ in range(steps_before):
+                env.step(torch.zeros(2, 3))
+        first[steps_before] = env.reset_trials(**trial)["depth"].clone()
+    assert torch.equal(first[2], first[None]) and torch.equal(first[7], first[None])
+    assert (first[None] == 0).float().mean() > 0.1     # the dropout is in the frame compared

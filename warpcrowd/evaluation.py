@@ -745,7 +745,7 @@ class _EvalContext:
                 # episode ends
                 ended = run & dones.bool()
                 at_goal = torch.linalg.norm(pose[:, :2] - goal, dim=-1) < self.goal_radius
-                reached |= ended & at_goal & ~blow
+                reached |= ended & at_goal & ~blow & ~viol       # the env scores a violating arrival a violation
                 end_step = torch.where(ended, torch.full_like(end_step, s), end_step)
                 alive = run & ~ended
                 left = int((alive & real).sum())
@@ -775,7 +775,7 @@ class _EvalContext:
         vel = h["vel_h"][: e + 1, i].astype(np.float64)
         path_len = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
         violated, blow, reached = bool(h["violated"][i]), bool(h["blowup"][i]), bool(h["reached"][i])
-        success = not violated
+        success = not violated and not blow           # a trial the NaN guard had to reset is no success
         peaks = h["peak_h"][1: e + 1, i].astype(np.float64)
         in_contact = h["ncon_h"][1: e + 1, i] > 0
         p95 = float(np.percentile(peaks[in_contact], 95)) if in_contact.any() else None

@@ -140,6 +140,8 @@ class WarpCrowdEnv(VecEnv):
         self._reset_worlds(all_mask)
         self._render_and_label(all_mask)
         self._obs = self._observations(torch.zeros(N, dtype=torch.bool, device=dev))
+        # the depth noise's frame numbers at which every batch of evaluation trials starts (reset_trials)
+        self._trial_first_frame = wp.clone(self.depth.frame_counter)
 
     # ------------------------------------------------------------------ torch views
     def _tq(self):
@@ -184,6 +186,11 @@ class WarpCrowdEnv(VecEnv):
         """Start a batch of evaluation trials: pin each world's hallway, episode, crowd draw and density
         (host arrays of length N), reset every world, and return the first observations."""
         self.world.force_episodes(layout, episode, rng_key, density)
+        # The noise of a world's frame k is drawn from (seed, world, k). Numbering every batch's frames as the
+        # first batch's makes a trial's noise its own: otherwise it hung on how long the batches before it ran,
+        # which differs between the methods compared (until 2026-12-24 trials after the first batch of two
+        # methods saw different noise; the first batch's frames are unchanged).
+        wp.copy(self.depth.frame_counter, self._trial_first_frame)
         all_mask = torch.ones(self.num_envs, dtype=torch.int32, device=self.device)
         self._reset_worlds(all_mask)
         self._render_and_label(all_mask)
