@@ -14,7 +14,8 @@ import json
 import os
 import sys
 
-from warpcrowd.config import ConfigError, CrowdConfig, PhysicsConfig, SceneConfig, WarpCrowdConfig, json_value
+from warpcrowd.config import (ConfigError, CrowdConfig, PhysicsConfig, SceneConfig, WarpCrowdConfig, json_value,
+                              not_a_section_message)
 
 
 class StrictParser(argparse.ArgumentParser):
@@ -102,17 +103,21 @@ def apply_overrides(cfg: WarpCrowdConfig, items: list[str]) -> None:
         parts = key.strip().split(".")
         obj = cfg
         for name in parts[:-1]:
-            if not dataclasses.is_dataclass(obj) or not hasattr(obj, name):
-                raise ConfigError(f"--set {item!r}: unknown config section {name!r}")
+            sections = [f.name for f in dataclasses.fields(obj) if dataclasses.is_dataclass(getattr(obj, f.name))]
+            if name not in sections:
+                raise ConfigError(f"--set {item!r}: unknown config section {name!r}; allowed {sorted(sections)}")
             obj = getattr(obj, name)
         leaf = parts[-1]
-        fields = {f.name: f for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else {}
+        fields = {f.name: f for f in dataclasses.fields(obj)}
         if leaf not in fields:
             raise ConfigError(f"--set {item!r}: unknown key {leaf!r}; allowed {sorted(fields)}")
         try:
             value = json.loads(text)
         except json.JSONDecodeError:
             value = text
+        if dataclasses.is_dataclass(getattr(obj, leaf)):     # a whole section (--set crowd=5): set its fields
+            raise ConfigError(f"--set {item!r}: " + not_a_section_message(".".join(parts), value,
+                                                                         type(getattr(obj, leaf))))
         setattr(obj, leaf, json_value(fields[leaf], value))
     cfg.validate()
 

@@ -9,7 +9,9 @@ by ``__post_init__`` so an invalid config can never be constructed. Defaults are
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -18,13 +20,19 @@ class ConfigError(ValueError):
     """An out-of-range or malformed configuration value. The message names the field and its range."""
 
 
+def _short(value: Any) -> str:
+    """``repr(value)``, cut short when long (a 400-digit integer from --set)."""
+    r = repr(value)
+    return r if len(r) <= 60 else f"{r[:40]}...({len(r)} characters)"
+
+
 def _check(name: str, value: Any, lo: float | None = None, hi: float | None = None, *, lo_open=False,
            hi_open=False, integer=False) -> None:
     if integer and (isinstance(value, bool) or not isinstance(value, int)):
-        raise ConfigError(f"{name} must be an integer, got {value!r}")
+        raise ConfigError(f"{name} must be an integer, got {_short(value)}")
     if not integer and (isinstance(value, bool) or not isinstance(value, (int, float))):
-        raise ConfigError(f"{name} must be a number, got {value!r}")
-    if not math.isfinite(float(value)):
+        raise ConfigError(f"{name} must be a number, got {_short(value)}")
+    if isinstance(value, float) and not math.isfinite(value):   # an int is finite (and may be too big for a float)
         raise ConfigError(f"{name} must be finite, got {value!r}")
     lo_s = "-inf" if lo is None else f"{lo}"
     hi_s = "inf" if hi is None else f"{hi}"
@@ -32,7 +40,7 @@ def _check(name: str, value: Any, lo: float | None = None, hi: float | None = No
     bad = (lo is not None and (value <= lo if lo_open else value < lo)) or \
           (hi is not None and (value >= hi if hi_open else value > hi))
     if bad:
-        raise ConfigError(f"{name}={value!r} is out of range; allowed {rng}")
+        raise ConfigError(f"{name}={_short(value)} is out of range; allowed {rng}")
 
 
 def json_value(f: dataclasses.Field, value: Any) -> Any:
@@ -40,7 +48,12 @@ def json_value(f: dataclasses.Field, value: Any) -> Any:
     is wanted becomes a float, and a list where a tuple is wanted (JSON has no tuples) a tuple: of ints for
     ``tuple[int, ...]`` fields, of floats otherwise."""
     def num(x):
-        return float(x) if isinstance(x, int) and not isinstance(x, bool) else x
+        if isinstance(x, int) and not isinstance(x, bool):
+            try:
+                return float(x)
+            except OverflowError:                   # too big for a float: validate() reports it out of range
+                return x
+        return x
 
     typ = str(f.type)                               # a string: this module uses postponed annotations
     if typ.startswith("float"):
@@ -54,7 +67,34 @@ def json_value(f: dataclasses.Field, value: Any) -> Any:
 
 def _check_bool(name: str, value: Any) -> None:
     if not isinstance(value, bool):
-        raise ConfigError(f"{name} must be true or false, got {value!r}")
+        hint = ""
+        if isinstance(value, str) and value.strip().lower() in ("true", "false"):
+            hint = f" (a string; write it in lower case, as JSON: {name}={value.strip().lower()})"
+        raise ConfigError(f"{name} must be true or false, got {_short(value)}{hint}")
+
+
+def _check_str(name: str, value: Any, allowed=None, *, none_ok=False) -> None:
+    """``value`` is a string (or None where ``none_ok``), one of ``allowed`` if given."""
+    if value is None and none_ok:
+        return
+    if not isinstance(value, str):
+        raise ConfigError(f"{name} must be a string{' or null' if none_ok else ''}, got {_short(value)} "
+                          f"({type(value).__name__})")
+    if allowed is not None and value not in allowed:
+        raise ConfigError(f"{name}={value!r} is unknown; allowed " + ", ".join(repr(k) for k in allowed))
+
+
+def _check_list(name: str, value: Any, what: str) -> None:
+    """``value`` is a list (or tuple) of ``what``; a lone string gets the JSON list to write instead."""
+    if not isinstance(value, (list, tuple)):
+        hint = f" (as JSON: {name}={json.dumps([value])})" if isinstance(value, str) else ""
+        raise ConfigError(f"{name} must be a list of {what}, got {_short(value)} ({type(value).__name__}){hint}")
+
+
+def _check_range_pair(name: str, value: Any) -> None:
+    """``value`` is a (low, high) pair: a list or tuple of two."""
+    if not (isinstance(value, (tuple, list)) and len(value) == 2):
+        raise ConfigError(f"{name}={_short(value)} must be (low, high), as JSON e.g. {name}=[0.5, 1.5]")
 
 
 class _Validated:
@@ -84,6 +124,10 @@ class SceneConfig(_Validated):
         _check("scene.layout_seed", self.layout_seed, 0, 2**31 - 1, integer=True)
         _check("scene.max_boxes", self.max_boxes, 4, 256, integer=True)
         _check("scene.grid_resolution_m", self.grid_resolution_m, 0.02, 0.5)
+        _check_str("scene.stage_dir", self.stage_dir, none_ok=True)
+        _check_list("scene.stage_paths", self.stage_paths, "paths of .usda stages")
+        for k, path in enumerate(self.stage_paths):
+            _check_str(f"scene.stage_paths[{k}]", path)
 
 
 @dataclass
@@ -160,8 +204,7 @@ class CrowdConfig(_Validated):
         _check("crowd.max_pedestrians", self.max_pedestrians, 0, 512, integer=True)
         _check("crowd.density_ppm2", self.density_ppm2, 0.0, 4.0)
         if self.density_range_ppm2 is not None:
-            if len(self.density_range_ppm2) != 2:
-                raise ConfigError(f"crowd.density_range_ppm2 must be (low, high), got {self.density_range_ppm2!r}")
+            _check_range_pair("crowd.density_range_ppm2", self.density_range_ppm2)
             lo, hi = self.density_range_ppm2
             _check("crowd.density_range_ppm2[0]", lo, 0.0, 4.0)
             _check("crowd.density_range_ppm2[1]", hi, lo, 4.0)
@@ -180,9 +223,8 @@ class CrowdConfig(_Validated):
         _check("crowd.inattentive_fraction", self.inattentive_fraction, 0.0, 1.0)
         _check("crowd.goal_reached_radius_m", self.goal_reached_radius_m, 0.05, 5.0)
         _check("crowd.max_drive_force_N", self.max_drive_force_N, 0.0, 1e4, lo_open=True)
-        if self.traffic_side not in TRAFFIC_SIDES:
-            raise ConfigError(f"crowd.traffic_side={self.traffic_side!r} is unknown; allowed "
-                              + ", ".join(repr(k) for k in TRAFFIC_SIDES))
+        _check_bool("crowd.bidirectional", self.bidirectional)
+        _check_str("crowd.traffic_side", self.traffic_side, TRAFFIC_SIDES)
 
     @property
     def left_traffic_prob(self) -> float:
@@ -278,8 +320,9 @@ class CameraConfig(_Validated):
         _check("camera.history", self.history, 1, 32, integer=True)
         _check("camera.noise_std_m_per_m2", self.noise_std_m_per_m2, 0.0, 1.0)
         _check("camera.dropout_prob", self.dropout_prob, 0.0, 1.0)
+        _check_list("camera.extra_cameras", self.extra_cameras, "camera names ('down', 'rear')")
         for c in self.extra_cameras:
-            if c not in ("down", "rear"):
+            if not isinstance(c, str) or c not in ("down", "rear"):
                 raise ConfigError(f"camera.extra_cameras entry {c!r} is unknown; allowed 'down', 'rear'")
 
 
@@ -307,6 +350,12 @@ class PhysicsConfig(_Validated):
         _check("physics.substeps", self.substeps, 1, 64, integer=True)
         _check("physics.xpbd_iterations", self.xpbd_iterations, 1, 64, integer=True)
         _check("physics.max_body_speed_mps", self.max_body_speed_mps, 1.0, 1e3)
+        _check_bool("physics.nan_guard", self.nan_guard)
+        _check_bool("physics.cuda_graph", self.cuda_graph)
+        _check_bool("physics.park_kinematic", self.park_kinematic)
+        if not self.nan_guard:
+            warnings.warn("physics.nan_guard=false: NaN or exploding physics will not be detected, and the worlds "
+                          "it hits will not be reset")
 
     @property
     def substeps_per_control_step(self) -> int:
@@ -326,6 +375,7 @@ class ContactConfig(_Validated):
 
     def validate(self):
         _check("contact.pain_threshold_N", self.pain_threshold_N, 0.0, 1e4, lo_open=True)
+        _check_bool("contact.region_thresholds", self.region_thresholds)
 
 
 @dataclass
@@ -456,8 +506,7 @@ class RandomizationConfig(_Validated):
     def validate(self):
         for name, (lo, hi) in self.SCALE_LIMITS.items():
             r = getattr(self, name)
-            if not (isinstance(r, (tuple, list)) and len(r) == 2):
-                raise ConfigError(f"randomization.{name}={r!r} must be (low, high)")
+            _check_range_pair(f"randomization.{name}", r)
             _check(f"randomization.{name}[0]", r[0], lo, hi)
             _check(f"randomization.{name}[1]", r[1], r[0], hi)
         _check("randomization.action_latency_prob", self.action_latency_prob, 0.0, 1.0)
@@ -493,6 +542,9 @@ class TaskConfig(_Validated):
         # obstacles keep 0.6 m from every route (scenes_usd/generate.py): beyond 0.6 m the path would run into them
         _check("task.lane_offset_m", self.lane_offset_m, 0.0, 0.6)
         _check("task.path_tolerance_m", self.path_tolerance_m, 0.0, 5.0)
+        _check_list("task.density_levels_ppm2", self.density_levels_ppm2, "densities [persons/m^2]")
+        for k, level in enumerate(self.density_levels_ppm2):
+            _check(f"task.density_levels_ppm2[{k}]", level, 0.0, 4.0)
 
 
 @dataclass
@@ -536,6 +588,7 @@ class TrainConfig(_Validated):
         _check("train.gamma", self.gamma, 0.0, 1.0)
         _check("train.lam", self.lam, 0.0, 1.0)
         _check("train.save_interval", self.save_interval, 1, 10**6, integer=True)
+        _check_bool("train.mixed_precision", self.mixed_precision)
         _check_bool("train.privileged_actor", self.privileged_actor)
         _check_bool("train.mirror_augmentation", self.mirror_augmentation)
         _check("train.mirror_loss_coef", self.mirror_loss_coef, 0.0, 100.0)
@@ -568,6 +621,9 @@ class WarpCrowdConfig(_Validated):
     shield: ShieldConfig = field(default_factory=ShieldConfig)
 
     def validate(self):
+        for name, sub in _SUBCONFIGS.items():
+            if not isinstance(getattr(self, name), sub):
+                raise ConfigError(not_a_section_message(name, getattr(self, name)))
         _check("num_envs", self.num_envs, 1, 1 << 20, integer=True)
         _check("seed", self.seed, 0, 2**31 - 1, integer=True)
         if self.device is not None:
@@ -605,3 +661,12 @@ _SUBCONFIGS = {"scene": SceneConfig, "pedestrian": PedestrianBodyConfig, "crowd"
                "contact": ContactConfig, "reward": RewardConfig, "task": TaskConfig, "train": TrainConfig,
                "randomization": RandomizationConfig, "constraint": ConstraintConfig,
                "shield": ShieldConfig}
+
+
+def not_a_section_message(name: str, value: Any, section: type | None = None) -> str:
+    """The error for a whole config section (``crowd``, of class ``section``; default: the top-level section of
+    that name) given a value (``--set crowd=5``): set its fields."""
+    f = dataclasses.fields(section or _SUBCONFIGS[name])[0]
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    return (f"{name} is a config section, not a value (got {_short(value)}); set its fields, e.g. "
+            f"{name}.{f.name}={json.dumps(default)}")
