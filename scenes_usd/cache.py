@@ -46,12 +46,18 @@ def read_cache(stage_path) -> HallwayLayout | None:
     with np.load(p, allow_pickle=False) as z:
         if str(z["sha256"]) != stage_sha256(stage_path):
             return None
-        return HallwayLayout(
+        layout = HallwayLayout(
             name=str(z["name"]), kind=str(z["kind"]), boxes=z["boxes"], box_kinds=[str(k) for k in z["box_kinds"]],
             occupancy=z["occupancy"], grid_origin_xy=z["grid_origin_xy"],
             routes=[z[f"route_{i}"] for i in range(int(z["num_routes"]))], stream_axes=z["stream_axes"],
             corridor_widths_m=z["corridor_widths_m"], free_area_m2=float(z["free_area_m2"]),
             resolution_m=float(z["resolution_m"]), seed=int(z["seed"]))
+    try:                                  # a cache written by an older, laxer reader may hold a bad layout
+        layout.validate()
+    except ValueError as e:
+        from scenes_usd.usd_io import StageError
+        raise StageError(f"{p}: cached layout is invalid (delete the cache or fix the stage): {e}") from None
+    return layout
 
 
 def load_layouts_cached(paths, reader):

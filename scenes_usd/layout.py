@@ -179,8 +179,19 @@ class HallwayLayout:
         sa = np.asarray(self.stream_axes)
         if sa.ndim != 3 or sa.shape[1:] != (2, 2):
             bad(f"stream_axes must be (S, 2, 2), got {sa.shape}")
-        if np.asarray(self.corridor_widths_m).ndim != 1 or (np.asarray(self.corridor_widths_m) <= 0).any():
-            bad("corridor_widths_m must be a 1-D array of positive widths")
+        if not np.isfinite(sa).all():
+            bad("stream_axes contain non-finite values (NaN or inf)")
+        if len(sa) and (np.linalg.norm(sa[:, 1] - sa[:, 0], axis=-1) <= 1e-6).any():
+            bad("stream_axes contain a zero-length axis (start == end)")
+        lo = np.asarray(self.grid_origin_xy, np.float64)
+        hi = lo + np.array(occ.shape[::-1], np.float64) * self.resolution_m
+        if ((sa < lo) | (sa > hi)).any():
+            bad(f"stream_axes have points outside the grid [{lo.tolist()}, {hi.tolist()}]")
+        cw = np.asarray(self.corridor_widths_m)
+        if cw.ndim != 1 or not np.isfinite(cw).all() or (cw <= 0).any():
+            bad("corridor_widths_m must be a 1-D array of finite positive widths")
+        if not np.isfinite(self.free_area_m2):
+            bad(f"free_area_m2 must be finite, got {self.free_area_m2!r}")
         area = float((occ == 0).sum()) * self.resolution_m ** 2
         if not np.isclose(area, self.free_area_m2, rtol=1e-4, atol=1e-6):
             bad(f"free_area_m2={self.free_area_m2} does not match the occupancy grid ({area:.4f} m^2)")

@@ -4,20 +4,32 @@ Stage layout (upAxis Z, metersPerUnit 1, defaultPrim /World, ``warpcrowd:schemaV
 
     /World                      Xform
     /World/physicsScene         UsdPhysics.Scene, gravity -Z 9.81 m/s^2
-    /World/Hallway              Xform
+    /World/Hallway              Xform, warpcrowd:boxCount = number of box prims
     /World/Hallway/floor        Cube (thin slab below z = 0), CollisionAPI, warpcrowd:kind = "floor"
     /World/Hallway/wall_00 ...  Cube size 1, xformOps translate (cx, cy, h/2), rotateZ (deg), scale
                                 (2 hx, 2 hy, h), CollisionAPI, warpcrowd:kind in wall/pillar/bench/recess
     /World/Hallway/NavGrid      Scope with the occupancy grid, routes, stream axes (attributes below)
 
-Box prims are named ``{kind}_{row:02d}`` and read back in child order. The stage is written with
-``Sdf.Layer.Export`` of an in-memory root layer: no timestamps, so the same layout gives the same bytes.
+Box prims are named ``{kind}_{row:02d}`` and read back in the order of ``row`` (not child order). The stage
+is written with ``Sdf.Layer.Export`` of an in-memory root layer: no timestamps, so the same layout gives
+the same bytes.
+
+What the reader accepts (anything else is a :class:`StageError` naming the prim or attribute): exactly the
+tree above, every prim a ``def`` of the listed type and active; no other defined prim under /World or at
+the root (``class``/``over``-only root prims are ignored); no children below the boxes, floor and NavGrid;
+box rows counting up from 0 without gaps, ``warpcrowd:kind`` equal to the name's kind and, when
+``warpcrowd:boxCount`` is authored (stages written before it existed lack it), that many boxes; /World and
+/World/Hallway untransformed; every attribute read of its written type, static (no time samples) and
+finite, with resolution > 0, widths in (0, grid size], stream axes of non-zero length inside the grid.
+Visibility and purpose are display-only and deliberately ignored: an invisible box still collides and
+still blocks the grid, so the grid and the physics always hold the same boxes.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +65,8 @@ def write_stage(layout: HallwayLayout, path: str | os.PathLike) -> Path:
     scene = UsdPhysics.Scene.Define(stage, "/World/physicsScene")
     scene.CreateGravityDirectionAttr(Gf.Vec3f(0.0, 0.0, -1.0))
     scene.CreateGravityMagnitudeAttr(9.81)
-    UsdGeom.Xform.Define(stage, "/World/Hallway")
+    hall = UsdGeom.Xform.Define(stage, "/World/Hallway").GetPrim()
+    _attr(hall, "boxCount", Sdf.ValueTypeNames.Int, len(layout.boxes))
 
     h, w = layout.occupancy.shape
     res = layout.resolution_m
@@ -105,12 +118,16 @@ def _cube(stage, prim_path, kind, translate, yaw_deg, scale):
 
 
 # --------------------------------------------------------------------------------------------- reading
+_BOX_NAME = re.compile(r"^(%s)_(\d+)$" % "|".join(BOX_KINDS))
+
+
 def read_stage(path: str | os.PathLike) -> HallwayLayout:
     """Read a hallway stage written by :func:`write_stage`; raise :class:`StageError` on bad input."""
     Gf, Sdf, Usd, UsdGeom, UsdPhysics, Vt = _pxr()
     from pxr import Tf
 
     path = Path(path)
+    T = Sdf.ValueTypeNames
 
     def fail(msg):
         raise StageError(f"{path}: {msg}")
@@ -134,57 +151,144 @@ def read_stage(path: str | os.PathLike) -> HallwayLayout:
     mpu = UsdGeom.GetStageMetersPerUnit(stage)
     if mpu != 1.0:
         fail(f"metersPerUnit is {mpu}, expected 1.0")
-    world = stage.GetPrimAtPath("/World")
-    if not world.IsValid():
-        fail("missing prim /World")
-    version = _get(world, "schemaVersion", fail, required=False)
+
+    def need(prim_path, type_name):
+        prim = stage.GetPrimAtPath(prim_path)
+        if not prim.IsValid():
+            fail(f"missing prim {prim_path}")
+        _check_prim(prim, type_name, fail)
+        return prim
+
+    world = need("/World", "Xform")
+    version = _get(world, "schemaVersion", fail, T.Int, required=False)
     if version != SCHEMA_VERSION:
         fail(f"warpcrowd:schemaVersion on /World is {version!r}, expected {SCHEMA_VERSION}")
-    hall = stage.GetPrimAtPath("/World/Hallway")
-    if not hall.IsValid():
-        fail("missing prim /World/Hallway")
-    nav = stage.GetPrimAtPath("/World/Hallway/NavGrid")
-    if not nav.IsValid():
-        fail("missing prim /World/Hallway/NavGrid")
+    hall = need("/World/Hallway", "Xform")
+    nav = need("/World/Hallway/NavGrid", "Scope")
+    for prim in (world, hall):           # boxes are read in their local frame: nothing may move it
+        _check_identity_xform(prim, fail)
 
-    boxes, kinds = [], []
-    for prim in hall.GetChildren():
-        if not prim.IsA(UsdGeom.Cube) or prim.GetName() == "floor":
+    # every prim the simulation could miss is an error: only the documented tree is read
+    for prim in stage.GetPseudoRoot().GetAllChildren():
+        if prim.GetPath() != world.GetPath() and prim.IsDefined() and not prim.IsAbstract():
+            fail(f"unexpected prim {prim.GetPath()} ({prim.GetTypeName() or 'no type'}): only /World is read")
+    for prim in world.GetAllChildren():
+        if prim.GetName() == "Hallway":
             continue
-        kind = _get(prim, "kind", fail)
+        if prim.GetName() == "physicsScene":
+            _check_prim(prim, "PhysicsScene", fail)
+            _no_children(prim, fail)
+            continue
+        fail(f"unexpected prim {prim.GetPath()} ({prim.GetTypeName() or 'no type'}): /World holds only "
+             f"physicsScene and Hallway")
+    _no_children(nav, fail)
+
+    found = {}                            # box index -> (prim, kind)
+    for prim in hall.GetAllChildren():
+        name = prim.GetName()
+        if name == "NavGrid":
+            continue
+        if name == "floor":
+            _check_prim(prim, "Cube", fail)
+            _no_children(prim, fail)
+            if _get(prim, "kind", fail, T.String) != "floor":
+                fail(f"{prim.GetPath()}: warpcrowd:kind must be 'floor'")
+            continue
+        m = _BOX_NAME.match(name)
+        if not m:
+            fail(f"unexpected prim {prim.GetPath()} ({prim.GetTypeName() or 'no type'}): /World/Hallway holds "
+                 f"only floor, NavGrid and Cube box prims named <kind>_<index> with kind in {BOX_KINDS}")
+        _check_prim(prim, "Cube", fail)
+        _no_children(prim, fail)
+        index = int(m.group(2))
+        if name != f"{m.group(1)}_{index:02d}":
+            fail(f"{prim.GetPath()}: box prim name must be {m.group(1)}_{index:02d}")
+        if index in found:
+            fail(f"{prim.GetPath()} and {found[index][0].GetPath()} have the same box index {index}")
+        kind = _get(prim, "kind", fail, T.String)
         if kind not in BOX_KINDS:
             fail(f"{prim.GetPath()}: warpcrowd:kind {kind!r} is unknown; allowed {BOX_KINDS}")
-        boxes.append(_box_from_cube(UsdGeom.Cube(prim), lambda m, p=prim: fail(f"{p.GetPath()}: {m}")))
+        if kind != m.group(1):
+            fail(f"{prim.GetPath()}: warpcrowd:kind is {kind!r} but the prim name says {m.group(1)!r}")
+        found[index] = (prim, kind)
+    missing = sorted(set(range(max(found, default=-1) + 1)) - set(found))
+    if missing:
+        fail(f"box prims under /World/Hallway must be numbered 0..{len(found) + len(missing) - 1} without gaps; "
+             f"no box prim numbered {', '.join(f'{i:02d}' for i in missing[:10])} (removed?)")
+    count = _get(hall, "boxCount", fail, T.Int, required=False)   # absent in stages written before it existed
+    if count is not None and count != len(found):
+        fail(f"/World/Hallway: warpcrowd:boxCount is {count} but the stage has {len(found)} box prims "
+             f"(a box prim was removed or added)")
+    boxes, kinds = [], []
+    for index in range(len(found)):
+        prim, kind = found[index]
+        boxes.append(_box_from_cube(UsdGeom.Cube(prim), lambda msg, p=prim: fail(f"{p.GetPath()}: {msg}")))
         kinds.append(kind)
 
-    shape = tuple(_get(nav, "occupancyShape", fail))
-    occ = np.asarray(_get(nav, "occupancy", fail), dtype=np.int64)
+    def nav_get(name, type_name, **kw):
+        return _get(nav, name, fail, type_name, **kw)
+
+    def nav_fail(name, msg):
+        fail(f"{nav.GetPath()}: warpcrowd:{name} {msg}")
+
+    def finite(name, values):
+        v = np.asarray(values, dtype=np.float64)
+        if v.size == 0:
+            return v
+        rows = v.reshape(len(v), -1) if v.ndim else v.reshape(1, 1)
+        bad = np.flatnonzero(~np.isfinite(rows).all(axis=1))
+        if len(bad):
+            what = f"entry {int(bad[0])} is {rows[bad[0]].tolist()}" if v.ndim else f"it is {float(v)}"
+            nav_fail(name, f"must be finite (no NaN or inf); {what}")
+        return v
+
+    shape = tuple(nav_get("occupancyShape", T.Int2))
+    occ = np.asarray(nav_get("occupancy", T.IntArray), dtype=np.int64)
     if len(shape) != 2 or min(shape) < 1 or occ.size != shape[0] * shape[1]:
         fail(f"warpcrowd:occupancy has {occ.size} values, warpcrowd:occupancyShape is {shape}")
     if ((occ != 0) & (occ != 1)).any():
         fail("warpcrowd:occupancy values must be 0 or 1")
-    origin = np.asarray(_get(nav, "gridOrigin", fail), dtype=np.float64)
-    if origin.shape != (2,):
-        fail(f"warpcrowd:gridOrigin must have 2 values, got shape {origin.shape}")
-    pts = np.asarray(_get(nav, "routePoints", fail), dtype=np.float32).reshape(-1, 2)
-    counts = np.asarray(_get(nav, "routeCounts", fail), dtype=np.int64)
+    origin = finite("gridOrigin", np.asarray(nav_get("gridOrigin", T.Double2), dtype=np.float64)[None])[0]
+    res = float(finite("resolution", nav_get("resolution", T.Double)))
+    if res <= 0:
+        nav_fail("resolution", f"is {res}, must be > 0")
+    extent = np.array([shape[1], shape[0]], np.float64) * res          # grid size in x, y [m]
+    pts = finite("routePoints", np.asarray(nav_get("routePoints", T.Float2Array), dtype=np.float64).reshape(-1, 2))
+    pts = pts.astype(np.float32)
+    counts = np.asarray(nav_get("routeCounts", T.IntArray), dtype=np.int64)
     if len(counts) < 1 or (counts < 2).any() or counts.sum() != len(pts):
         fail(f"warpcrowd:routeCounts {counts.tolist()} does not split {len(pts)} route points into routes of >= 2")
     routes = np.split(pts, np.cumsum(counts)[:-1])
-    axes = np.asarray(_get(nav, "streamAxes", fail), dtype=np.float32)
-    if axes.size % 4:
-        fail(f"warpcrowd:streamAxes must hold (start, end) pairs, got {len(axes)} points")
-    kind = _get(nav, "kind", fail)
+    axes = np.asarray(nav_get("streamAxes", T.Float2Array), dtype=np.float64).reshape(-1, 2)
+    if len(axes) < 2 or len(axes) % 2:
+        nav_fail("streamAxes", f"must hold one or more (start, end) pairs, got {len(axes)} points")
+    axes = finite("streamAxes", axes)
+    outside = np.flatnonzero(((axes < origin) | (axes > origin + extent)).any(axis=1))
+    if len(outside):
+        nav_fail("streamAxes", f"point {int(outside[0])} {axes[outside[0]].tolist()} is outside the grid "
+                               f"x in [{origin[0]:.3f}, {origin[0] + extent[0]:.3f}], "
+                               f"y in [{origin[1]:.3f}, {origin[1] + extent[1]:.3f}] m")
+    axes = axes.reshape(-1, 2, 2)
+    short = np.flatnonzero(np.linalg.norm(axes[:, 1] - axes[:, 0], axis=1) <= 1e-6)
+    if len(short):
+        nav_fail("streamAxes", f"axis {int(short[0])} has zero length (start == end)")
+    widths = finite("corridorWidths", nav_get("corridorWidths", T.FloatArray))
+    if widths.ndim != 1 or len(widths) < 1:
+        nav_fail("corridorWidths", "must hold at least one width")
+    if (widths <= 0).any() or (widths > extent.max()).any():
+        nav_fail("corridorWidths", f"values {widths.tolist()} must be > 0 and <= {extent.max():.3f} m "
+                                   f"(the grid's size)")
+    free_area = float(finite("freeArea", nav_get("freeArea", T.Double)))
+    kind = nav_get("kind", T.String)
     if kind not in KINDS:
         fail(f"warpcrowd:kind {kind!r} is unknown; allowed {KINDS}")
     layout = HallwayLayout(
-        name=_get(nav, "name", fail), kind=kind,
+        name=nav_get("name", T.String), kind=kind,
         boxes=np.asarray(boxes, dtype=np.float32).reshape(-1, 6), box_kinds=kinds,
         occupancy=occ.reshape(shape).astype(np.uint8), grid_origin_xy=origin, routes=list(routes),
-        stream_axes=axes.reshape(-1, 2, 2), corridor_widths_m=np.asarray(_get(nav, "corridorWidths", fail),
-                                                                          dtype=np.float32),
-        free_area_m2=float(_get(nav, "freeArea", fail)), resolution_m=float(_get(nav, "resolution", fail)),
-        seed=int(_get(nav, "seed", fail, required=False, default=-1)))
+        stream_axes=axes.astype(np.float32), corridor_widths_m=widths.astype(np.float32),
+        free_area_m2=free_area, resolution_m=res,
+        seed=int(nav_get("seed", T.Int, required=False, default=-1)))
     try:
         layout.validate()
     except ValueError as e:
@@ -199,19 +303,67 @@ def _first_line(e: Exception) -> str:
     return ("; ".join(parts) or text)[:400]
 
 
-def _get(prim, name, fail, required=True, default=None):
+def _check_prim(prim, type_name, fail) -> None:
+    """``prim`` is a defined (``def``), active, concrete prim of schema type ``type_name``."""
+    if not prim.IsDefined() or prim.IsAbstract():
+        fail(f"{prim.GetPath()} is not a defined prim (an 'over' or 'class' spec only)")
+    if not prim.IsActive():
+        fail(f"{prim.GetPath()} is inactive (active = false); deactivated prims are not supported "
+             f"(a box must be present in both the grid and the physics, or removed from both)")
+    if prim.GetTypeName() != type_name:
+        fail(f"{prim.GetPath()} is a {prim.GetTypeName() or 'typeless prim'}, expected {type_name}")
+
+
+def _no_children(prim, fail) -> None:
+    for child in prim.GetAllChildren():
+        fail(f"unexpected prim {child.GetPath()} ({child.GetTypeName() or 'no type'}): {prim.GetPath()} "
+             f"must have no children (nested geometry is not read)")
+
+
+def _check_static(attr, fail) -> None:
+    if attr.GetNumTimeSamples() > 0:
+        fail(f"{attr.GetPath()} has time samples; only a static (default) value is supported")
+
+
+def _check_identity_xform(prim, fail) -> None:
+    from pxr import UsdGeom
+    xf = UsdGeom.Xformable(prim)
+    for op in xf.GetOrderedXformOps():
+        _check_static(op.GetAttr(), fail)
+    m = np.array(xf.GetLocalTransformation(), dtype=np.float64)
+    if not np.array_equal(m, np.eye(4)):
+        fail(f"{prim.GetPath()} has a non-identity transform (xformOps {list(xf.GetXformOpOrderAttr().Get() or [])}); "
+             f"hallway boxes are read in the /World frame, so /World and /World/Hallway must not be moved")
+
+
+def _get(prim, name, fail, type_name, required=True, default=None):
+    """Static value of ``warpcrowd:{name}`` of type ``type_name`` (an ``Sdf.ValueTypeName``)."""
     attr = prim.GetAttribute(f"warpcrowd:{name}")
     if not attr.IsValid() or not attr.HasAuthoredValue():
         if required:
             fail(f"{prim.GetPath()} has no attribute warpcrowd:{name}")
         return default
-    return attr.Get()
+    _check_static(attr, fail)
+    if attr.GetTypeName().type != type_name.type:
+        fail(f"{attr.GetPath()} is of type {attr.GetTypeName()}, expected {type_name}")
+    value = attr.Get()
+    if value is None:
+        fail(f"{attr.GetPath()} has no value")
+    return value
 
 
 def _box_from_cube(cube, fail) -> list[float]:
     """``[cx, cy, hx, hy, yaw, height]`` of a Cube prim from its local transform (row-vector matrix)."""
+    size_attr = cube.GetSizeAttr()
+    _check_static(size_attr, fail)
+    for op in cube.GetOrderedXformOps():
+        _check_static(op.GetAttr(), fail)
+    size = float(size_attr.Get())
+    if not (math.isfinite(size) and size > 0):
+        fail(f"size is {size}, must be finite and > 0")
     m = np.array(cube.GetLocalTransformation(), dtype=np.float64)   # rows: scaled local axes, translation
-    size = float(cube.GetSizeAttr().Get())
+    if not np.isfinite(m).all():
+        fail(f"transform (xformOps {list(cube.GetXformOpOrderAttr().Get() or [])}) is not finite (NaN or inf)")
     ax, ay, az = m[0, :3] * size, m[1, :3] * size, m[2, :3] * size
     sx, sy, sz = np.linalg.norm(ax), np.linalg.norm(ay), np.linalg.norm(az)
     if min(sx, sy, sz) <= 0:
