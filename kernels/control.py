@@ -7,7 +7,8 @@ xdot_d = v_d (cos theta_d, sin theta_d) in the world frame. The PD controller be
 with the drive's force and torque limits (mass * a_max, inertia * alpha_max): a fast robot that is told
 to stop still needs v^2 / (2 a_max) to do so, which is where the paper's "mechanical failures" come from.
 With ``heading_follows_motion`` (robot.heading_follows_motion, off by default) a2 is ignored and psi_d = theta_d
-while the robot is told to move: the camera turns to where the robot drives.
+while the robot is told to move: the camera turns to where the robot drives. A non-finite action is counted
+(``bad_action_count``) and makes the robot stop: a0 -> -1 (v_d = 0), a1, a2 -> 0.
 """
 
 import warp as wp
@@ -29,15 +30,19 @@ def actions_to_command(
     cmd_vel: wp.array(dtype=wp.vec2),               # world-frame desired velocity [m/s]
     cmd_yaw: wp.array(dtype=float),                 # desired yaw [rad]
     actions_clean: wp.array2d(dtype=float),         # sanitised, clamped actions
-    bad_action_count: wp.array(dtype=wp.int32),     # (1,) non-finite actions replaced by 0
+    bad_action_count: wp.array(dtype=wp.int32),     # (1,) non-finite actions, counted and replaced (below)
 ):
     w = wp.tid()
     a = wp.vec3(0.0, 0.0, 0.0)
     for i in range(3):
         x = actions[w, i]
         if not wp.isfinite(x):
+            # A NaN/inf action means the policy is broken: stop. The speed action a0 -> -1 (v_d = 0; a0 = 0 would
+            # be half the top speed), the heading and camera actions -> 0 (straight ahead, camera centred).
             wp.atomic_add(bad_action_count, 0, 1)
             x = 0.0
+            if i == 0:
+                x = -1.0
         a[i] = wp.clamp(x, -1.0, 1.0)
         actions_clean[w, i] = a[i]
     yaw = yaw_of(wp.transform_get_rotation(body_q[robot_body[w]]))

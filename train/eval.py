@@ -110,12 +110,35 @@ def _sha256(path: str) -> str:
     return h.hexdigest()
 
 
+def _check_writable(flag: str, path: str, folder: bool) -> None:
+    """A ConfigError now, not after every trial ran: ``path`` (``folder``: a folder, else a file) is in the way of
+    an existing folder / file, or its nearest existing parent is a file or not writable (missing parents are made)."""
+    if os.path.isdir(path) and not folder:
+        raise ConfigError(f"{flag} {path!r} is a directory; give the path of the JSON file to write")
+    if os.path.exists(path) and not os.path.isdir(path) and folder:
+        raise ConfigError(f"{flag} {path!r} is an existing file; give a folder (made if missing)")
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise ConfigError(f"{flag} {path!r}: {parent!r} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{flag} {path!r}: folder {parent!r} is not writable")
+
+
 def main(argv=None):
     args = parse(argv)
     git_commit, git_dirty = code_state()              # read at the start: a commit made while it runs is not its code
     code_sha256 = code_digest()
     if args.trials < 1:
         raise ConfigError(f"--trials={args.trials} is out of range; allowed >= 1")
+    if args.example_trial is not None and not 0 <= args.example_trial < args.trials:
+        raise ConfigError(f"--example_trial={args.example_trial} is out of range; allowed 0 .. {args.trials - 1} "
+                          f"(a trial of the {args.trials})")
+    if args.out:
+        _check_writable("--out", args.out, folder=False)
+    if args.plots:
+        _check_writable("--plots", args.plots, folder=True)
     checkpoints = resolve_checkpoints(args.checkpoint) if args.checkpoint else []
     bparams = parse_baseline_params(args.baseline, args.baseline_param)
     if args.mirror and args.baseline is not None:
@@ -149,6 +172,11 @@ def main(argv=None):
     if checkpoints:
         from warpcrowd.ensemble import averaged
 
+        from warpcrowd.policy import check_exported_io
+
+        for path in checkpoints:                      # an export must fit this env's observations (camera, history)
+            if ev._is_torchscript(path):
+                check_exported_io(ev.exported_io(path), env.get_observations(), path)
         policy = averaged([ev.load_policy(path, env) for path in checkpoints])
         method = (f"checkpoint:{os.path.basename(checkpoints[0])}" if len(checkpoints) == 1
                   else "ensemble:" + "+".join(map(_member_name, checkpoints)))

@@ -9,8 +9,9 @@ mid-write leaves a truncated ``model_<it>.pt``), and ``OnPolicyRunner.load`` cal
   new complete file.
 * :func:`load_checkpoint` always uses ``torch.load(..., weights_only=True)`` and turns every failure into a
   :class:`CheckpointError` naming the file: missing, truncated/corrupt, a pickle carrying code (refused;
-  the payload never runs), missing keys. :func:`check_state_dict` names the first parameter whose shape
-  differs from the model's. A failed load never modifies anything on disk, nor the model (all checks run
+  the payload never runs), missing keys, a TorchScript export (``policy.pt``) where an rsl-rl checkpoint
+  is needed. :func:`check_state_dict` names the first entry that is not a tensor, holds NaN or inf, or whose
+  shape differs from the model's; a malformed ``iter`` or saved camera config is named too. A failed load never modifies anything on disk, nor the model (all checks run
   before any ``load_state_dict``).
 * :class:`WarpCrowdRunner` is an ``OnPolicyRunner`` whose ``save`` / ``load`` go through the two functions
   above; ``save`` also records the warpcrowd config, the observation group shapes and versions in
@@ -28,6 +29,7 @@ index).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import pickle
 import re
@@ -137,6 +139,17 @@ def resolve_policy_path(path: str | os.PathLike) -> str:
                           "(TorchScript export)")
 
 
+def _is_torchscript_archive(path: str) -> bool:
+    """A TorchScript archive (``torch.jit.save``) holds a ``code/`` folder; a ``torch.save`` checkpoint does not."""
+    try:
+        if not zipfile.is_zipfile(path):
+            return False
+        with zipfile.ZipFile(path) as z:
+            return any("/code/" in n for n in z.namelist())
+    except (zipfile.BadZipFile, OSError):
+        return False
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | None = None,
                     required_keys: Iterable[str] = REQUIRED_KEYS) -> dict:
     """``torch.load(path, weights_only=True)`` with every failure turned into a :class:`CheckpointError`.
@@ -149,6 +162,10 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
         raise CheckpointError(f"checkpoint {path!r}: file not found")
     if os.path.getsize(path) == 0:
         raise CheckpointError(f"checkpoint {path!r}: file is empty (truncated write?)")
+    if _is_torchscript_archive(path):
+        raise CheckpointError(f"checkpoint {path!r}: a TorchScript export (policy.pt from train/export.py), not an "
+                              "rsl-rl checkpoint; this needs the run's model_N.pt (the export holds the deterministic "
+                              "actor only: no critic, optimizer state or iteration)")
     if map_location is None and not torch.cuda.is_available():
         map_location = "cpu"                          # a checkpoint trained on a GPU loads on a CPU-only machine
     try:
@@ -175,19 +192,34 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
     return state
 
 
-def check_state_dict(model: nn.Module, state_dict: Mapping[str, Any], *, what: str = "model",
-                     path: str | os.PathLike = "<memory>", strict: bool = True) -> None:
-    """Raise :class:`CheckpointError` if ``state_dict`` does not fit ``model``'s architecture.
-
-    Names the first parameter/buffer whose shape differs (with both shapes); with ``strict`` also the keys
-    missing from or unexpected in the checkpoint.
-    """
+def check_tensors(state_dict: Mapping[str, Any], *, what: str = "model", path: str | os.PathLike = "<memory>") -> None:
+    """Raise :class:`CheckpointError` naming the first entry of ``state_dict`` that is not a tensor (a string, a
+    list, ...) or holds a NaN or an infinity (weights that would make every action NaN)."""
     path = os.fspath(path)
     if not isinstance(state_dict, Mapping):
         raise CheckpointError(f"checkpoint {path!r}: {what} state dict is a {type(state_dict).__name__}, not a mapping")
+    for name, value in state_dict.items():
+        if not isinstance(value, torch.Tensor):
+            raise CheckpointError(f"checkpoint {path!r}: {what} state dict entry {name!r} is a "
+                                  f"{type(value).__name__}, not a tensor")
+        if (value.is_floating_point() or value.is_complex()) and not bool(torch.isfinite(value).all()):
+            raise CheckpointError(f"checkpoint {path!r}: {what} parameter {name!r} holds non-finite values "
+                                  f"(NaN or inf); the weights are unusable")
+
+
+def check_state_dict(model: nn.Module, state_dict: Mapping[str, Any], *, what: str = "model",
+                     path: str | os.PathLike = "<memory>", strict: bool = True) -> None:
+    """Raise :class:`CheckpointError` if ``state_dict`` does not fit ``model``'s architecture or holds anything
+    but finite tensors (:func:`check_tensors`).
+
+    Names the first entry that is not a tensor or is not finite, the first parameter/buffer whose shape differs
+    (with both shapes); with ``strict`` also the keys missing from or unexpected in the checkpoint.
+    """
+    path = os.fspath(path)
+    check_tensors(state_dict, what=what, path=path)
     own = model.state_dict()
     for name, value in state_dict.items():
-        if name in own and isinstance(value, torch.Tensor) and tuple(value.shape) != tuple(own[name].shape):
+        if name in own and tuple(value.shape) != tuple(own[name].shape):
             raise CheckpointError(
                 f"checkpoint {path!r}: architecture mismatch in {what}: parameter {name!r} has shape "
                 f"{tuple(value.shape)} in the checkpoint but {tuple(own[name].shape)} in the model"
@@ -210,8 +242,17 @@ def check_optimizer_state(optimizer: torch.optim.Optimizer, opt_state: Mapping[s
     try:
         saved_groups = opt_state["param_groups"]
         saved_sizes = [len(g["params"]) for g in saved_groups]
-    except (KeyError, TypeError) as e:
+        saved_state = opt_state.get("state", {})
+        if not isinstance(saved_state, Mapping) or not all(isinstance(v, Mapping) for v in saved_state.values()):
+            raise TypeError("'state' is not a mapping of per-parameter mappings")
+    except (KeyError, TypeError, AttributeError) as e:
         raise CheckpointError(f"checkpoint {path!r}: optimizer state is malformed ({e!r})") from e
+    for i, st in saved_state.items():
+        for k, v in st.items():
+            if isinstance(v, torch.Tensor) and (v.is_floating_point() or v.is_complex()) \
+                    and not bool(torch.isfinite(v).all()):
+                raise CheckpointError(f"checkpoint {path!r}: optimizer state {k!r} of parameter #{i} holds non-finite "
+                                      "values (NaN or inf)")
     sizes = [len(g["params"]) for g in optimizer.param_groups]
     if saved_sizes != sizes:
         raise CheckpointError(f"checkpoint {path!r}: optimizer state has parameter groups of sizes {saved_sizes}, "
@@ -219,7 +260,7 @@ def check_optimizer_state(optimizer: torch.optim.Optimizer, opt_state: Mapping[s
     params = [p for g in optimizer.param_groups for p in g["params"]]
     ids = [i for g in saved_groups for i in g["params"]]
     for p, i in zip(params, ids):
-        for k, v in opt_state.get("state", {}).get(i, {}).items():
+        for k, v in saved_state.get(i, {}).items():
             if isinstance(v, torch.Tensor) and v.dim() > 0 and tuple(v.shape) != tuple(p.shape):
                 raise CheckpointError(f"checkpoint {path!r}: optimizer state {k!r} of parameter #{i} has shape "
                                       f"{tuple(v.shape)}, the parameter has {tuple(p.shape)}")
@@ -236,10 +277,21 @@ def stored_warpcrowd_cfg(state: Mapping[str, Any]) -> dict | None:
     return d if isinstance(d, dict) else None
 
 
-def camera_names(warpcrowd_cfg: Mapping[str, Any] | None) -> tuple[list[str], int]:
-    """(camera names in channel order, history K) of a config dict (``to_dict()``; defaults if absent)."""
+def camera_names(warpcrowd_cfg: Mapping[str, Any] | None,
+                 path: str | os.PathLike = "<memory>") -> tuple[list[str], int]:
+    """(camera names in channel order, history K) of a config dict (``to_dict()``; defaults if absent). A
+    malformed value is a :class:`CheckpointError` naming the field (``warpcrowd_cfg.camera.history``, ...)."""
+    where = f"checkpoint {os.fspath(path)!r}: saved config field warpcrowd_cfg.camera"
     cam = (warpcrowd_cfg or {}).get("camera", {}) if isinstance(warpcrowd_cfg, Mapping) else {}
-    return ["front"] + list(cam.get("extra_cameras", [])), int(cam.get("history", 4))
+    if not isinstance(cam, Mapping):
+        raise CheckpointError(f"{where} is a {type(cam).__name__}, not a mapping")
+    history = cam.get("history", 4)
+    if type(history) is not int or history < 1:
+        raise CheckpointError(f"{where}.history is {history!r}; expected an integer >= 1")
+    extra = cam.get("extra_cameras", [])
+    if not isinstance(extra, (list, tuple)) or not all(isinstance(c, str) for c in extra):
+        raise CheckpointError(f"{where}.extra_cameras is {extra!r}; expected a list of camera names")
+    return ["front"] + list(extra), history
 
 
 def widen_camera_channels(old_state: Mapping[str, torch.Tensor], model: nn.Module, old_cameras: list[str],
@@ -253,6 +305,7 @@ def widen_camera_channels(old_state: Mapping[str, torch.Tensor], model: nn.Modul
     what the old one did whatever the new cameras see. Every other tensor must match in shape.
     """
     path = os.fspath(path)
+    check_tensors(old_state, what=what, path=path)
     missing = [c for c in old_cameras if c not in new_cameras]
     if missing:
         raise CheckpointError(f"checkpoint {path!r}: its cameras {old_cameras} are not all in this run's "
@@ -338,7 +391,7 @@ class WarpCrowdRunner(OnPolicyRunner):
         ``rear``, see :func:`widen_camera_channels`); everything else must have the same shape.
         """
         loaded = load_checkpoint(path, map_location=map_location, required_keys=("actor_state_dict", "critic_state_dict"))
-        old_cams, old_k = camera_names(stored_warpcrowd_cfg(loaded))
+        old_cams, old_k = camera_names(stored_warpcrowd_cfg(loaded), path)
         new_cams, new_k = camera_names(self.warpcrowd_cfg)
         if old_k != new_k:
             raise CheckpointError(f"checkpoint {os.fspath(path)!r}: depth history {old_k} frames, this run has {new_k}")
@@ -359,6 +412,11 @@ class WarpCrowdRunner(OnPolicyRunner):
                                                      "iteration": True, "rnd": True}
         required = [key for flag, key in _LOAD_CFG_KEYS.items() if sel.get(flag)]
         loaded = load_checkpoint(path, map_location=map_location, required_keys=required)
+        if sel.get("iteration"):
+            it = loaded["iter"]
+            if type(it) is not int or it < 0:
+                raise CheckpointError(f"checkpoint {os.fspath(path)!r}: 'iter' is {it!r}; expected the index of the "
+                                      "last finished iteration, an integer >= 0")
         infos = loaded.get("infos") or {}
         saved_groups = infos.get("obs_groups") if isinstance(infos, dict) else None
         if isinstance(saved_groups, dict):
@@ -379,17 +437,28 @@ class WarpCrowdRunner(OnPolicyRunner):
                 if key not in loaded:
                     raise CheckpointError(f"checkpoint {os.fspath(path)!r}: missing key {key!r} (RND is enabled)")
             check_state_dict(self.alg.rnd, loaded["rnd_state_dict"], what="rnd", path=path, strict=strict)
+        constraint = getattr(self.env, "constraint", None)
+        multiplier = None
+        if constraint is not None and constraint.enabled and isinstance(infos, dict) \
+                and "constraint_multiplier" in infos:
+            raw = infos["constraint_multiplier"]
+            if type(raw) not in (int, float) or not math.isfinite(raw):
+                raise CheckpointError(f"checkpoint {os.fspath(path)!r}: 'infos.constraint_multiplier' is {raw!r}; "
+                                      "expected a finite number")
+            multiplier = float(raw)
+            top = getattr(getattr(constraint, "cfg", None), "multiplier_max", math.inf)
+            if not 0.0 <= multiplier <= top:
+                raise CheckpointError(f"checkpoint {os.fspath(path)!r}: constraint multiplier {multiplier!r} is out "
+                                      f"of range; allowed [0.0, {top}] (constraint.multiplier_max)")
         try:
             load_iteration = self.alg.load(loaded, load_cfg, strict)
         except (RuntimeError, ValueError, KeyError) as e:
             raise CheckpointError(f"checkpoint {os.fspath(path)!r}: {type(e).__name__}: {e}") from e
         if load_iteration:
             self.current_learning_iteration = int(loaded["iter"])
-        constraint = getattr(self.env, "constraint", None)
-        if constraint is not None and constraint.enabled and isinstance(infos, dict) \
-                and "constraint_multiplier" in infos:
+        if multiplier is not None:
             try:
-                constraint.load_state(float(infos["constraint_multiplier"]))
+                constraint.load_state(multiplier)
             except (TypeError, ValueError) as e:
                 raise CheckpointError(f"checkpoint {os.fspath(path)!r}: {e}") from e
         return loaded.get("infos")

@@ -16,6 +16,8 @@ Pieces (all resolved by rsl-rl 5.5.1 through ``class_name`` strings):
 * :class:`PPOAux` - PPO whose loss is ``ppo_loss + aux_loss_coef * mse(predict_aux(obs), obs[aux_targets])``,
   one backward pass per mini-batch (a truly joint loss).
 * :func:`make_runner_cfg` - the ``OnPolicyRunner`` config dict built from :class:`~warpcrowd.config.TrainConfig`.
+* :func:`build_actor` - the actor of a runner config (e.g. a checkpoint's); its ``class_name`` strings must be in
+  :data:`ACTOR_CLASSES` / :data:`DISTRIBUTION_CLASSES` (a checkpoint never names code to import).
 * :func:`export_policy` / :func:`onnx_actions` - atomic TorchScript + ONNX export and ONNX Runtime inference.
 
 Success looks like: ``WarpCrowdRunner(env, make_runner_cfg(cfg.train), log_dir).learn(n)`` logs
@@ -25,6 +27,7 @@ actions match ``runner.get_inference_policy()`` to 1e-4.
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import shutil
@@ -43,7 +46,8 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.models import CNNModel
 from rsl_rl.modules import MLP
 from rsl_rl.runners import OnPolicyRunner
-from rsl_rl.utils import resolve_class, resolve_nn_activation
+from rsl_rl.modules import distribution as _rsl_distribution
+from rsl_rl.utils import resolve_nn_activation
 
 from warpcrowd.config import TrainConfig
 
@@ -514,9 +518,52 @@ def make_runner_cfg(
     }
 
 
+# The classes a runner config (e.g. a checkpoint's ``infos["runner_cfg"]``) may name for the actor and its action
+# distribution. A checkpoint is data: its config names one of these or is refused, so that loading it never imports
+# or calls anything else (rsl-rl's resolve_class would import any "module:attr" and call it).
+ACTOR_CLASSES: dict[str, type] = {
+    "warpcrowd.policy:AuxCNNModel": AuxCNNModel,
+    "warpcrowd.policy:WarpCrowdCNNModel": WarpCrowdCNNModel,
+}
+DISTRIBUTION_CLASSES: dict[str, type] = {
+    name: getattr(_rsl_distribution, name)
+    for name in ("GaussianDistribution", "HeteroscedasticGaussianDistribution", "BetaDistribution")
+}
+
+
+def _allowed_class(value: Any, allowed: dict[str, type], field: str) -> type:
+    from warpcrowd.checkpoint import CheckpointError
+
+    if isinstance(value, str) and value in allowed:
+        return allowed[value]
+    if isinstance(value, type) and value in allowed.values():
+        return value
+    raise CheckpointError(f"runner config field {field} is {value!r}, not one of the allowed classes "
+                          f"{sorted(allowed)}; refused (nothing was imported or called)")
+
+
 def build_actor(obs: TensorDict, runner_cfg: dict, num_actions: int = 3) -> nn.Module:
-    """Build the actor of ``runner_cfg`` from an observation TensorDict, without an env or a runner."""
-    cls, kwargs = resolve_class(runner_cfg["actor"])
+    """Build the actor of ``runner_cfg`` from an observation TensorDict, without an env or a runner.
+
+    ``actor.class_name`` must be one of :data:`ACTOR_CLASSES` and ``actor.distribution_cfg.class_name`` one of
+    :data:`DISTRIBUTION_CLASSES`, else a :class:`~warpcrowd.checkpoint.CheckpointError` names the field and the
+    allowed values before anything is resolved (the config may come from an untrusted checkpoint).
+    """
+    from warpcrowd.checkpoint import CheckpointError
+
+    actor_cfg = runner_cfg["actor"]
+    if not isinstance(actor_cfg, dict):
+        raise CheckpointError(f"runner config field actor is a {type(actor_cfg).__name__}, not a mapping")
+    cls = _allowed_class(actor_cfg.get("class_name"), ACTOR_CLASSES, "actor.class_name")
+    kwargs = {k: copy.deepcopy(v) for k, v in actor_cfg.items() if k != "class_name"}
+    dist = kwargs.get("distribution_cfg")
+    if dist is not None:
+        if not isinstance(dist, dict):
+            raise CheckpointError(f"runner config field actor.distribution_cfg is a {type(dist).__name__}, "
+                                  "not a mapping")
+        # the class itself, not its name: rsl-rl's MLPModel then resolves nothing from a string
+        kwargs["distribution_cfg"] = {**dist, "class_name": _allowed_class(
+            dist.get("class_name"), DISTRIBUTION_CLASSES, "actor.distribution_cfg.class_name")}
     return cls(obs, {"actor": list(runner_cfg["obs_groups"]["actor"])}, "actor", num_actions, **kwargs)
 
 
@@ -539,8 +586,40 @@ def actor_io(actor: nn.Module) -> dict:
     return io
 
 
+def check_exported_io(io: dict, obs: TensorDict, path: str | os.PathLike = "<export>") -> None:
+    """Raise :class:`~warpcrowd.checkpoint.CheckpointError` if an export's recorded input layout ``io``
+    (:func:`actor_io`) does not fit the observation TensorDict ``obs``: a group it reads that ``obs`` lacks, an
+    image group of another shape (both shapes named), or 1-D groups of another total width."""
+    from warpcrowd.checkpoint import CheckpointError
+
+    where = f"exported policy {os.fspath(path)!r}"
+    try:
+        groups_1d, groups_2d = list(io["obs_groups_1d"]), list(io["obs_groups_2d"])
+        shapes_2d = [tuple(int(v) for v in s) for s in io["obs_shapes_2d"]]
+        dim_1d = int(io["obs_dim_1d"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{where}: its recorded input layout (warpcrowd_io.json) is malformed ({e!r})") from e
+    have = list(obs.keys())
+    missing = [g for g in groups_1d + groups_2d if g not in have]
+    if missing:
+        raise CheckpointError(f"{where}: reads observation groups {missing} that the environment does not have "
+                              f"(it has {have})")
+    for g, shape in zip(groups_2d, shapes_2d):
+        here = tuple(int(v) for v in obs[g].shape[1:])
+        if here != shape:
+            raise CheckpointError(f"{where}: input group {g!r} has shape {here} in this environment, the export "
+                                  f"reads {shape} (run it with the camera settings it was trained with)")
+    widths = {g: tuple(int(v) for v in obs[g].shape[1:]) for g in groups_1d}
+    if any(len(w) != 1 for w in widths.values()) or sum(w[0] for w in widths.values()) != dim_1d:
+        raise CheckpointError(f"{where}: its 1-D input groups have shapes {widths} in this environment, "
+                              f"{sum(w[0] for w in widths.values() if len(w) == 1)} values in all; the export reads "
+                              f"{dim_1d}")
+
+
 def split_actor_obs(io: dict, obs: TensorDict) -> tuple[torch.Tensor, list[torch.Tensor]]:
-    """(obs_1d, [image, ...]) for the exported policy's forward, from an observation TensorDict."""
+    """(obs_1d, [image, ...]) for the exported policy's forward, from an observation TensorDict (checked to fit
+    the layout first: :func:`check_exported_io`)."""
+    check_exported_io(io, obs)
     groups_1d = io["obs_groups_1d"]
     if groups_1d:
         obs_1d = torch.cat([obs[g].float() for g in groups_1d], dim=-1)
