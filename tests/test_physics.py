@@ -575,7 +575,7 @@ def test_impact_peak_converges_in_dt_and_matches_closed_form():
 # ------------------------------------------------------------------------------------------------------
 # 8. bad input
 # ------------------------------------------------------------------------------------------------------
-def test_bad_actions_are_zeroed_and_counted_and_bad_config_raises():
+def test_bad_actions_stop_the_robot_and_are_counted_and_bad_config_raises():
     lay = F.corridor_layout(3.0, 6.0)
     cfg = F.make_config(2, crowd=dict(max_pedestrians=2, density_ppm2=1.0))
     world = F.make_world(cfg, [lay], F.straight_episodes(1, start_xy=(-2.4, 0.0), goal_xy=(2.4, 0.0)))
@@ -583,7 +583,9 @@ def test_bad_actions_are_zeroed_and_counted_and_bad_config_raises():
     bad = wp.array(np.array([[np.nan, 0.0, 0.0], [np.inf, -np.inf, 0.5]], np.float32), dtype=float, device=DEV)
     world.step(bad)
     assert world.bad_action_count.numpy()[0] == 3
-    np.testing.assert_array_equal(world.actions_clean.numpy(), [[0.0, 0.0, 0.0], [0.0, 0.0, 0.5]])
+    # a non-finite speed action is a stop (-1: v_d = 0; 0 would be half the top speed), heading and camera 0
+    np.testing.assert_array_equal(world.actions_clean.numpy(), [[-1.0, 0.0, 0.0], [-1.0, 0.0, 0.5]])
+    np.testing.assert_array_equal(world.cmd_vel.numpy(), np.zeros((2, 2)))
     world.step(bad)
     assert world.bad_action_count.numpy()[0] == 6
     q, qd = F.body_arrays(world)
