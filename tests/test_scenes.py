@@ -18,6 +18,7 @@ from scenes_usd.generate import (ROUTE_CLEAR_HALF_WIDTH_M, _sample_polyline, gen
                                  generate_set, main)
 from scenes_usd.layout import KINDS, distance_to_box_m, polyline_length_m  # noqa: E402
 from scenes_usd.usd_io import StageError, load_layouts, read_stage, write_stage  # noqa: E402
+from usd_fixtures import edited_stage  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -106,15 +107,6 @@ def test_yawed_box_round_trip(tmp_path):
 
 
 # --------------------------------------------------------------------------------------------- bad stages
-def _edited_stage(src: Path, dst: Path, edit) -> Path:
-    """A copy of ``src`` at ``dst`` with ``edit(stage)`` applied (the source file stays untouched)."""
-    dst.write_bytes(src.read_bytes())
-    stage = Usd.Stage.Open(str(dst))
-    edit(stage)
-    stage.GetRootLayer().Save()
-    return dst
-
-
 @pytest.mark.parametrize("case", ["missing", "truncated", "garbage", "empty", "no_navgrid", "no_hallway",
                                   "schema_version", "up_axis", "meters_per_unit", "occupancy_shape", "tilted"])
 def test_bad_stage_gives_stage_error_naming_file(cli_dir, tmp_path, case):
@@ -129,25 +121,25 @@ def test_bad_stage_gives_stage_error_naming_file(cli_dir, tmp_path, case):
     elif case == "empty":
         path.write_bytes(b"")
     elif case == "no_navgrid":
-        _edited_stage(good, path, lambda s: s.RemovePrim("/World/Hallway/NavGrid"))
+        edited_stage(good, path, lambda s: s.RemovePrim("/World/Hallway/NavGrid"))
     elif case == "no_hallway":
-        _edited_stage(good, path, lambda s: s.RemovePrim("/World/Hallway"))
+        edited_stage(good, path, lambda s: s.RemovePrim("/World/Hallway"))
     elif case == "schema_version":
-        _edited_stage(good, path, lambda s: s.GetPrimAtPath("/World").GetAttribute("warpcrowd:schemaVersion").Set(2))
+        edited_stage(good, path, lambda s: s.GetPrimAtPath("/World").GetAttribute("warpcrowd:schemaVersion").Set(2))
     elif case == "up_axis":
-        _edited_stage(good, path, lambda s: UsdGeom.SetStageUpAxis(s, UsdGeom.Tokens.y))
+        edited_stage(good, path, lambda s: UsdGeom.SetStageUpAxis(s, UsdGeom.Tokens.y))
     elif case == "meters_per_unit":
-        _edited_stage(good, path, lambda s: UsdGeom.SetStageMetersPerUnit(s, 0.01))
+        edited_stage(good, path, lambda s: UsdGeom.SetStageMetersPerUnit(s, 0.01))
     elif case == "occupancy_shape":
         from pxr import Gf
-        _edited_stage(good, path, lambda s: s.GetPrimAtPath("/World/Hallway/NavGrid")
+        edited_stage(good, path, lambda s: s.GetPrimAtPath("/World/Hallway/NavGrid")
                       .GetAttribute("warpcrowd:occupancyShape").Set(Gf.Vec2i(3, 7)))
     elif case == "tilted":
         def tilt(s):
             prim = next(p for p in s.GetPrimAtPath("/World/Hallway").GetChildren()
                         if p.IsA(UsdGeom.Cube) and p.GetName() != "floor")
             UsdGeom.Xformable(prim).AddRotateXOp(opSuffix="tilt").Set(10.0)
-        _edited_stage(good, path, tilt)
+        edited_stage(good, path, tilt)
     with pytest.raises(StageError) as info:
         read_stage(path)
     assert str(path) in str(info.value)

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 pxr = pytest.importorskip("pxr")
-from pxr import Gf, Sdf, Usd, UsdGeom, Vt  # noqa: E402
+from pxr import Gf, Sdf, UsdGeom, Vt  # noqa: E402
 
 from scenes_usd.generate import generate_layout  # noqa: E402
 from scenes_usd.layout import HallwayLayout  # noqa: E402
 from scenes_usd.usd_io import StageError, read_stage, write_stage  # noqa: E402
+from usd_fixtures import edited_stage  # noqa: E402
 
 NAV = "/World/Hallway/NavGrid"
 NAN = float("nan")
@@ -31,14 +32,6 @@ def good(tmp_path_factory):
 
 def _box(layout: HallwayLayout, i: int) -> str:
     return f"/World/Hallway/{layout.box_kinds[i]}_{i:02d}"
-
-
-def _mutated(src: Path, dst: Path, edit) -> Path:
-    dst.write_bytes(src.read_bytes())
-    stage = Usd.Stage.Open(str(dst))
-    edit(stage)
-    stage.GetRootLayer().Save()
-    return dst
 
 
 def _set_nav(name, value):
@@ -124,7 +117,7 @@ CASES = sorted(_cases(generate_layout(2, "t_junction")))
 def test_bad_stage_is_refused_naming_what_is_wrong(good, tmp_path, case):
     src, layout = good
     edit, needles = _cases(layout)[case]
-    path = _mutated(src, tmp_path / f"{case}.usda", edit)
+    path = edited_stage(src, tmp_path / f"{case}.usda", edit)
     with pytest.raises(StageError) as info:
         read_stage(path)
     msg = str(info.value)
@@ -139,7 +132,7 @@ def test_good_stage_still_reads_and_boxes_follow_their_numbers(good, tmp_path):
     np.testing.assert_allclose(back.boxes, layout.boxes, atol=1e-5)
     assert back.box_kinds == layout.box_kinds
     # child order is not the box order: the number in the name is
-    path = _mutated(src, tmp_path / "reordered.usda", lambda s: s.GetPrimAtPath("/World/Hallway").SetChildrenReorder(
+    path = edited_stage(src, tmp_path / "reordered.usda", lambda s: s.GetPrimAtPath("/World/Hallway").SetChildrenReorder(
         [p.GetName() for p in reversed(s.GetPrimAtPath("/World/Hallway").GetChildren())]))
     again = read_stage(path)
     np.testing.assert_allclose(again.boxes, layout.boxes, atol=1e-5)
@@ -149,7 +142,7 @@ def test_good_stage_still_reads_and_boxes_follow_their_numbers(good, tmp_path):
 def test_invisible_box_still_collides(good, tmp_path):
     """Visibility is display-only (documented): an invisible box is still read, so grid and physics agree."""
     src, layout = good
-    path = _mutated(src, tmp_path / "invisible.usda",
+    path = edited_stage(src, tmp_path / "invisible.usda",
                     lambda s: UsdGeom.Imageable(s.GetPrimAtPath(_box(layout, 2))).MakeInvisible())
     assert len(read_stage(path).boxes) == len(layout.boxes)
 
@@ -157,7 +150,7 @@ def test_invisible_box_still_collides(good, tmp_path):
 def test_stage_without_box_count_is_still_read(good, tmp_path):
     """Stages written before warpcrowd:boxCount existed are read (gaps are still refused)."""
     src, layout = good
-    path = _mutated(src, tmp_path / "old.usda",
+    path = edited_stage(src, tmp_path / "old.usda",
                     lambda s: s.GetPrimAtPath("/World/Hallway").RemoveProperty("warpcrowd:boxCount"))
     assert len(read_stage(path).boxes) == len(layout.boxes)
 

@@ -29,7 +29,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, add_set_arg, run_main  # noqa: E402
+from warpcrowd.cli import (MIRROR_NEEDS_CHECKPOINT, StrictParser, add_common_args, add_set_arg,  # noqa: E402
+                           check_parent_writable, run_main)
 from warpcrowd.baselines import BASELINES, baseline_params  # noqa: E402
 from warpcrowd.config import ConfigError  # noqa: E402
 from warpcrowd.device import code_digest, code_state  # noqa: E402
@@ -117,13 +118,7 @@ def _check_writable(flag: str, path: str, folder: bool) -> None:
         raise ConfigError(f"{flag} {path!r} is a directory; give the path of the JSON file to write")
     if os.path.exists(path) and not os.path.isdir(path) and folder:
         raise ConfigError(f"{flag} {path!r} is an existing file; give a folder (made if missing)")
-    parent = os.path.dirname(os.path.abspath(path))
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise ConfigError(f"{flag} {path!r}: {parent!r} is a file, not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ConfigError(f"{flag} {path!r}: folder {parent!r} is not writable")
+    check_parent_writable(flag, path)
 
 
 def main(argv=None):

@@ -26,7 +26,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from warpcrowd.cli import StrictParser, run_main  # noqa: E402
+from warpcrowd.cli import StrictParser, check_parent_writable, run_main  # noqa: E402
 
 # max |ONNX - torch| of the exported actions on the test observation (the exporters reproduce torch to ~1e-6)
 MAX_EXPORT_DIFF = 1e-4
@@ -53,13 +53,7 @@ def check_out_dir(out: str) -> None:
     in_the_way = [f for f in EXPORT_FILES + ("policy.onnx.data",) if os.path.isdir(os.path.join(out, f))]
     if in_the_way:
         raise ConfigError(f"--out {out!r} holds folders named {in_the_way}, where the export's files go")
-    parent = os.path.dirname(os.path.abspath(out))
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise ConfigError(f"--out {out!r}: {parent!r} is a file, not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ConfigError(f"--out {out!r}: folder {parent!r} is not writable")
+    check_parent_writable("--out", out)
 
 
 def main(argv=None):

@@ -11,8 +11,8 @@ mid-write leaves a truncated ``model_<it>.pt``), and ``OnPolicyRunner.load`` cal
   :class:`CheckpointError` naming the file: missing, truncated/corrupt, a pickle carrying code (refused;
   the payload never runs), missing keys, a TorchScript export (``policy.pt``) where an rsl-rl checkpoint
   is needed. :func:`check_state_dict` names the first entry that is not a tensor, holds NaN or inf, or whose
-  shape differs from the model's; a malformed ``iter`` or saved camera config is named too. A failed load never modifies anything on disk, nor the model (all checks run
-  before any ``load_state_dict``).
+  shape differs from the model's; a malformed ``iter`` or saved camera config is named too. A failed load never
+  modifies anything on disk, nor the model (all checks run before any ``load_state_dict``).
 * :class:`WarpCrowdRunner` is an ``OnPolicyRunner`` whose ``save`` / ``load`` go through the two functions
   above; ``save`` also records the warpcrowd config, the observation group shapes and versions in
   ``infos``. Resuming restores actor, critic, optimizer state and the iteration counter.
@@ -192,6 +192,11 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
     return state
 
 
+def _non_finite(value: torch.Tensor) -> bool:
+    """A floating or complex tensor holding a NaN or an infinity."""
+    return (value.is_floating_point() or value.is_complex()) and not bool(torch.isfinite(value).all())
+
+
 def check_tensors(state_dict: Mapping[str, Any], *, what: str = "model", path: str | os.PathLike = "<memory>") -> None:
     """Raise :class:`CheckpointError` naming the first entry of ``state_dict`` that is not a tensor (a string, a
     list, ...) or holds a NaN or an infinity (weights that would make every action NaN)."""
@@ -202,7 +207,7 @@ def check_tensors(state_dict: Mapping[str, Any], *, what: str = "model", path: s
         if not isinstance(value, torch.Tensor):
             raise CheckpointError(f"checkpoint {path!r}: {what} state dict entry {name!r} is a "
                                   f"{type(value).__name__}, not a tensor")
-        if (value.is_floating_point() or value.is_complex()) and not bool(torch.isfinite(value).all()):
+        if _non_finite(value):
             raise CheckpointError(f"checkpoint {path!r}: {what} parameter {name!r} holds non-finite values "
                                   f"(NaN or inf); the weights are unusable")
 
@@ -249,8 +254,7 @@ def check_optimizer_state(optimizer: torch.optim.Optimizer, opt_state: Mapping[s
         raise CheckpointError(f"checkpoint {path!r}: optimizer state is malformed ({e!r})") from e
     for i, st in saved_state.items():
         for k, v in st.items():
-            if isinstance(v, torch.Tensor) and (v.is_floating_point() or v.is_complex()) \
-                    and not bool(torch.isfinite(v).all()):
+            if isinstance(v, torch.Tensor) and _non_finite(v):
                 raise CheckpointError(f"checkpoint {path!r}: optimizer state {k!r} of parameter #{i} holds non-finite "
                                       "values (NaN or inf)")
     sizes = [len(g["params"]) for g in optimizer.param_groups]

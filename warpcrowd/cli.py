@@ -185,6 +185,18 @@ USER_ERRORS = (("warpcrowd.config", "ConfigError"), ("warpcrowd.checkpoint", "Ch
                ("scenes_usd.usd_io", "StageError"), ("warpcrowd.recording", "RecordingError"))
 
 
+def check_parent_writable(flag: str, path: str) -> None:
+    """A ConfigError now, not after the work: the nearest existing folder above ``path`` (missing ones are made
+    later) must be a folder and writable."""
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise ConfigError(f"{flag} {path!r}: {parent!r} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{flag} {path!r}: folder {parent!r} is not writable")
+
+
 def user_errors() -> tuple[type[BaseException], ...]:
     """The bad-input exception classes of the modules loaded so far (one not loaded cannot have raised)."""
     return tuple(getattr(sys.modules[mod], name) for mod, name in USER_ERRORS if mod in sys.modules)

@@ -309,7 +309,7 @@ class WarpCrowdEnv(VecEnv):
         self.ep["moving_steps"] += moving
         for k, v in terms.items():      # a blown-up world's terms read a non-finite state: left out, like its reward
             self._reward_sum[k] += torch.where(blowup, torch.zeros_like(v), v).mean()
-        self._accumulate_log(dones & ~blowup, violation, reached, timeout)
+        self._accumulate_log(dones & ~blowup, violation, self.last_reached, timeout)
         extras = {"time_outs": time_outs, "log": self._maybe_flush_log()}
         # masked reset of finished worlds, then sense the new state
         done_i32 = dones.to(torch.int32)
@@ -321,15 +321,16 @@ class WarpCrowdEnv(VecEnv):
 
     # ------------------------------------------------------------------ logging
     def _accumulate_log(self, done, violation, reached, timeout):
-        reached = reached & ~violation      # a violation on the step the goal is reached is a failure there too,
-        timeout = timeout & ~violation & ~reached   # and an episode ends one way only (as the evaluation counts it)
+        """``reached`` excludes a violating arrival (``last_reached``); an episode ends one way only, as the
+        evaluation counts it."""
+        timeout = timeout & ~violation & ~reached
         d = done.float()
         vals = {"success": (~violation).float(), "violation": violation.float(), "goal_reached": reached.float(),
                 "timeout": timeout.float(), "peak_force_N": self.ep["peak_force_N"],
                 "time_in_contact_s": self.ep["contact_s"], "impulse_Ns": self.ep["impulse_Ns"],
                 "density_ppm2": wp.to_torch(self.world.world_density),
                 "density_effective_ppm2": self._effective_density(), "episode_return": self.ep["return"]}
-        for k, v in vals.items():       # where, not v * d: 0 * NaN is NaN, and a reset world's state may be
+        for k, v in vals.items():       # where, not v * d: 0 * NaN is NaN (a blown-up world's values)
             self._log_sum[k] += torch.where(done, v, torch.zeros_like(v)).sum()
             self._log_cnt[k] += d.sum()
         # Episode/offset_to_traffic_side_m: the mean over an episode's moving steps (the evaluation reports the
