@@ -21,7 +21,6 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import sys
 
 import torch
@@ -30,6 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from warpcrowd import rewards  # noqa: E402
 from warpcrowd.cli import StrictParser  # noqa: E402
+from warpcrowd.device import code_digest, code_state, machine_info  # noqa: E402
 from warpcrowd.evaluation import load_policy  # noqa: E402
 from warpcrowd.trained import checkpoint_cfg, resolve_checkpoints  # noqa: E402
 
@@ -48,6 +48,7 @@ def main(argv=None):
         ap.error(f"--num_envs and --steps must be >= 1, got {args.num_envs} and {args.steps}")
     from warpcrowd.task import WarpCrowdEnv
 
+    git_commit, git_dirty = code_state()
     ckpt = resolve_checkpoints([args.checkpoint])[0]
     cfg = checkpoint_cfg(ckpt)
     cfg.num_envs, cfg.device, cfg.seed = args.num_envs, args.device, args.seed
@@ -96,7 +97,8 @@ def main(argv=None):
     out = {
         "meta": {"command": "python benchmarks/progress_charge.py " + " ".join(sys.argv[1:] if argv is None else argv),
                  "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                 "card": platform.processor() or platform.machine(), "device": args.device,
+                 "card": machine_info(args.device)[0], "device": args.device, "git_commit": git_commit,
+                 "git_code_modified": git_dirty, "code_sha256": code_digest(),
                  "checkpoint": os.path.relpath(ckpt), "density_ppm2": args.density, "num_envs": N,
                  "steps": args.steps, "seed": args.seed, "reward_progress_scale": scale,
                  "reward_violation": viol},
