@@ -221,6 +221,18 @@ def test_a_torchscript_policy_checks_its_inputs_on_every_call(env):
         policy(short)
 
 
+def test_loading_a_torchscript_policy_into_an_env_it_does_not_fit_names_the_file():
+    """The check runs in load_policy, so play.py, export.py and ensembles refuse a misfit before the first step."""
+    from warpcrowd.config import CameraConfig
+    from warpcrowd.evaluation import load_policy
+    from warpcrowd.task import WarpCrowdEnv
+
+    short = WarpCrowdEnv(WarpCrowdConfig(num_envs=1, device="cpu", scene=SceneConfig(num_layouts=2),
+                                         crowd=CrowdConfig(max_pedestrians=4), camera=CameraConfig(history=2)))
+    with pytest.raises(CheckpointError, match=r"policy\.pt.*'depth' has shape \(2, 48, 64\).*reads \(4, 48, 64\)"):
+        load_policy(SHIPPED_JIT, short)
+
+
 def test_an_export_given_where_a_checkpoint_is_needed_is_named_as_such():
     with pytest.raises(CheckpointError) as e:
         load_checkpoint(SHIPPED_JIT)

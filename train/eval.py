@@ -167,11 +167,6 @@ def main(argv=None):
     if checkpoints:
         from warpcrowd.ensemble import averaged
 
-        from warpcrowd.policy import check_exported_io
-
-        for path in checkpoints:                      # an export must fit this env's observations (camera, history)
-            if ev._is_torchscript(path):
-                check_exported_io(ev.exported_io(path), env.get_observations(), path)
         policy = averaged([ev.load_policy(path, env) for path in checkpoints])
         method = (f"checkpoint:{os.path.basename(checkpoints[0])}" if len(checkpoints) == 1
                   else "ensemble:" + "+".join(map(_member_name, checkpoints)))

@@ -147,7 +147,7 @@ def load_policy(checkpoint_path: str | os.PathLike, env) -> Callable[[TensorDict
     path = os.fspath(checkpoint_path)
     dev = env.device
     if _is_torchscript(path):
-        return _load_torchscript_policy(path, dev)
+        return _load_torchscript_policy(path, env)
     state = load_checkpoint(path, map_location=dev, required_keys=("actor_state_dict",))
     infos = state.get("infos") if isinstance(state.get("infos"), dict) else {}
     runner_cfg = infos.get("runner_cfg")
@@ -217,10 +217,12 @@ def exported_io(path: str | os.PathLike) -> dict:
     return _jit_load(os.fspath(path), "cpu")[1]
 
 
-def _load_torchscript_policy(path: str, dev):
-    from warpcrowd.policy import split_actor_obs
+def _load_torchscript_policy(path: str, env):
+    from warpcrowd.policy import check_exported_io, split_actor_obs
 
+    dev = env.device
     module, io = _jit_load(path, dev)
+    check_exported_io(io, env.get_observations(), path)   # at load, naming the file: camera or history mismatch
     module.eval()
 
     def policy(o: TensorDict) -> torch.Tensor:
