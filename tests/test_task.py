@@ -390,6 +390,36 @@ def test_progress_reward_sums_to_the_net_progress_and_waiting_costs_nothing(monk
     assert still[-6:] == [0.0] * 6, still                         # at rest behind its furthest point
 
 
+def test_behind_furthest_with_progress_recovers_the_reward_before_the_fix(monkeypatch):
+    """``reward.behind_furthest = -progress`` is there to reproduce the policies trained before db712c9: with it
+    each step's two terms must equal that old formula, ``clamp(s_t - max(0, s_1..s_t-1), -1, 1)``, computed here
+    from the robot's arc lengths alone (forward, back and standing phases, so the robot is behind its furthest
+    point for most of the second half, where the two forms differ)."""
+    from warpcrowd.config import RewardConfig
+    from warpcrowd.task import WarpCrowdEnv
+
+    off = {f: 0.0 for f in ("path_deviation", "disturbance", "violation", "goal", "time", "action_rate")}
+    env = WarpCrowdEnv(small_cfg(num_envs=1, peds=2, density=0.0,
+                                 reward=RewardConfig(progress=1.0, behind_furthest=-1.0, **off)), render_depth=False)
+    seen = _spy_reward_terms(monkeypatch)
+    arc = lambda: float(env._path_progress(env.robot_pose()[0][:, :2])[1][0])  # noqa: E731
+    record, charged = 0.0, 0.0                 # both arc lengths start at 0 on a reset, as before the fix
+    for phase, steps in (("forward", 20), ("back", 16), ("stand", 14)):
+        for _ in range(steps):
+            g = env.get_observations()["state"][0, 7:9]
+            heading = float(torch.atan2(g[1], g[0])) / np.pi + (1.0 if phase == "back" else 0.0)
+            heading = (heading + 1.0) % 2.0 - 1.0
+            _, rew, dones, _ = env.step(torch.tensor([[-1.0 if phase == "stand" else 1.0, heading, 0.0]]))
+            assert int(dones[0]) == 0, "the episode must not end in this test"
+            s = arc()
+            old = min(1.0, max(-1.0, s - record))
+            assert float(rew[0]) == pytest.approx(old, abs=1e-5)
+            assert float(seen["progress"][0] + seen["behind_furthest"][0]) == pytest.approx(old, abs=1e-5)
+            charged += float(seen["behind_furthest"][0])
+            record = max(record, s)
+    assert charged < -1.0, "the robot stood behind its furthest point and was charged for it"
+
+
 def test_a_trials_depth_noise_does_not_hang_on_the_batches_before_it():
     """Evaluation pairs two methods trial by trial, so a trial's sensor noise must be its own: the first frame of a
     batch of trials is the same after a short batch, after a long one, and as the first batch of a fresh env

@@ -383,6 +383,8 @@ class RewardConfig(_Validated):
     """Reward scales (legged_gym style: each term a named function in warpcrowd/rewards.py)."""
 
     progress: float = 2.0                 # per metre of progress along the path
+    behind_furthest: float = 0.0          # per metre behind the furthest path point reached, per step (off;
+                                          # -2.0 recovers the progress reward before db712c9, rewards.py)
     path_deviation: float = -0.1          # per metre away from the path, per step
     disturbance: float = -1.0             # per unit of contact_force_ratio (peak force / 130 N), per step
     violation: float = -10.0              # once, when 130 N is exceeded (ends the episode)
@@ -401,8 +403,8 @@ class RewardConfig(_Validated):
         # rewards are >= 0 and penalties <= 0: a flipped sign would train the opposite behaviour silently
         for name in ("progress", "goal"):
             _check(f"reward.{name}", getattr(self, name), 0.0, 1e4)
-        for name in ("path_deviation", "disturbance", "violation", "time", "action_rate", "approach",
-                     "collision_course", "blind_motion"):
+        for name in ("behind_furthest", "path_deviation", "disturbance", "violation", "time", "action_rate",
+                     "approach", "collision_course", "blind_motion"):
             _check(f"reward.{name}", getattr(self, name), -1e4, 0.0)
 
 

@@ -45,6 +45,8 @@ class StepContext:
     reached: torch.Tensor            # (N,) bool, goal reached
     actions: torch.Tensor            # (N, 3) clamped actions this step
     prev_actions: torch.Tensor       # (N, 3)
+    behind_furthest_m: torch.Tensor | None = None  # (N,) how far the robot was behind the furthest path point it
+                                                   # had reached, at the start of this step [m] (>= 0)
     closing_speed_mps: torch.Tensor | None = None  # (N,) robot's fastest approach to anyone within
                                                    # APPROACH_GAP_M [m/s] (closing_speed); only when needed
     collision_course_mps: torch.Tensor | None = None  # (N,) fastest closing speed of anyone on a collision course
@@ -57,6 +59,14 @@ class StepContext:
 def progress(c: StepContext):
     """Metres gained along the A* path (negative when going back)."""
     return c.progress_delta_m
+
+
+def behind_furthest(c: StepContext):
+    """Metres behind the furthest path point reached, at the start of the step: a charge for every step spent
+    having given ground. With ``behind_furthest = -progress`` the two terms sum to ``progress * (s_t - max_{t'<t}
+    s_t')``, the progress reward every policy trained before 2026-12-24 (db712c9) learned with, both shipped ones
+    included (up to its clamp at +-1 m a step); off by default (train/RESULTS.md, "The progress reward fixed")."""
+    return c.behind_furthest_m
 
 
 def path_deviation(c: StepContext):
@@ -107,7 +117,7 @@ def blind_motion(c: StepContext):
     return (c.blind_speed_mps - BLIND_SAFE_SPEED_MPS).clamp(min=0.0)
 
 
-TERMS = {"progress": progress, "path_deviation": path_deviation, "disturbance": disturbance,
+TERMS = {"progress": progress, "behind_furthest": behind_furthest, "path_deviation": path_deviation, "disturbance": disturbance,
          "violation": violation, "goal": goal, "time": time, "action_rate": action_rate,
          "approach": approach, "collision_course": collision_course, "blind_motion": blind_motion}
 

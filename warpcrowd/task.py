@@ -118,6 +118,7 @@ class WarpCrowdEnv(VecEnv):
         self.episode_length_buf = torch.zeros(N, dtype=torch.long, device=dev)
         self.path_idx = torch.zeros(N, dtype=torch.long, device=dev)
         self.path_s_m = torch.zeros(N, device=dev)        # arc length along the path at the previous step [m]
+        self.path_furthest_s_m = torch.zeros(N, device=dev)   # the furthest arc length reached so far [m]
         self.prev_actions = torch.zeros((N, 3), device=dev)
         self.actions = torch.zeros((N, 3), device=dev)
         self._pending_actions = torch.zeros((N, 3), device=dev)   # randomization.action_latency_prob
@@ -175,6 +176,7 @@ class WarpCrowdEnv(VecEnv):
                                         getattr(self, "_episode_row", lay * self._num_episodes + epi))
         self.path_idx = torch.where(m, torch.zeros_like(self.path_idx), self.path_idx)
         self.path_s_m = torch.where(m, torch.zeros_like(self.path_s_m), self.path_s_m)   # spawned at the path's start
+        self.path_furthest_s_m = torch.where(m, torch.zeros_like(self.path_furthest_s_m), self.path_furthest_s_m)
         self.episode_length_buf = torch.where(m, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
         self.prev_actions = torch.where(m[:, None], torch.zeros_like(self.prev_actions), self.prev_actions)
         self._pending_actions = torch.where(m[:, None], torch.zeros_like(self._pending_actions), self._pending_actions)
@@ -277,7 +279,9 @@ class WarpCrowdEnv(VecEnv):
         blind = None
         if cfg.reward.blind_motion != 0.0:
             blind = reward_terms.blind_speed(vel[:, :2], pose[:, 2], self._cam_yaw, 0.5 * self.depth.rig.hfov_rad)
-        ctx = reward_terms.StepContext(progress_delta_m=(s - self.path_s_m).clamp(-1.0, 1.0), path_distance_m=dev_m,
+        ctx = reward_terms.StepContext(progress_delta_m=(s - self.path_s_m).clamp(-1.0, 1.0),
+                                       behind_furthest_m=self.path_furthest_s_m - self.path_s_m,
+                                       path_distance_m=dev_m,
                                        force_ratio=ratio, violation=violation, reached=reached,
                                        actions=self.actions, prev_actions=self.prev_actions,
                                        closing_speed_mps=closing, collision_course_mps=course,
@@ -292,6 +296,7 @@ class WarpCrowdEnv(VecEnv):
         # progress and backing off costs once, not on every step until regained (until 2026-12-24 the gain was
         # measured from the furthest point reached: 0.5 reward a step for a robot waiting one path point behind)
         self.path_s_m = s
+        self.path_furthest_s_m = torch.maximum(self.path_furthest_s_m, s)
         self.prev_actions = self.actions
         self.last_violation, self.last_reached, self.last_blowup = violation, reached & ~violation, blowup
         terminated = (violation | reached) & ~blowup
