@@ -40,10 +40,11 @@ def test_shipped_checkpoint_loads_weights_only_and_runs_on_cpu(folder, iteration
     np.testing.assert_allclose(jit(one).numpy(), policy(one).numpy(), atol=1e-4)
 
 
-# The README's table was made on an Intel Xeon VM; the same command on another kind of CPU gives another
+# The README's first table was made on an Intel Xeon VM (re-run on 2026-12-24 on an AMD VM with the noise fix,
+# benchmarks/results/eval/fixes_1224/; its first wave is unchanged); the same command on another kind of CPU gives another
 # last bit in torch's convolutions (its vector kernels differ by CPU) and the crowd grows that into other
 # outcomes (README, "What is deterministic"). Each file here is the same command's first wave on one CPU.
-REFERENCE = "benchmarks/results/eval/policy_h200_5m_cpu360.json"          # the README's table
+REFERENCE = "benchmarks/results/eval/policy_h200_5m_cpu360.json"          # the README's first table
 SAME_COMMAND_OTHER_CPUS = ("benchmarks/results/eval/policy_h200_5m_amd_cpu360.json",          # AVX2, no numerics
                            "benchmarks/results/eval/policy_h200_5m_amd_avx512_cpu360.json",   # family 26
                            "benchmarks/results/eval/policy_h200_5m_amd_fam25_cpu360.json",    # family 25
