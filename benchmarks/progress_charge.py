@@ -3,8 +3,9 @@
 Until db712c9 the progress term paid ``s - max(s so far)`` (s: arc length along the path [m]) instead of the
 step's gain ``s - s_previous``. This runs a policy in its training conditions (the training hallways, a density)
 and scores every step both ways from the same rollout: the task pays the new term, whose per-step values are read
-where the task computes them (``rewards.compute``), and the old one is rebuilt from them (s is their running sum
-within an episode). Reported per finished episode: the net progress (the new terms' sum), the old terms' sum, the
+where the task computes them (``rewards.compute``), and the old one is rebuilt from them and the task's own
+``behind_furthest_m`` (how far the robot was behind its furthest point at the step's start): old = clamp(gain -
+behind, -1, 1), as ``reward.behind_furthest`` re-creates it (tests/test_task.py). Reported per finished episode: the net progress (the new terms' sum), the old terms' sum, the
 charge (old - new, <= 0), the share of steps spent behind the furthest point, and the charge at the config's
 progress scale in units of the violation penalty.
 
@@ -60,14 +61,12 @@ def main(argv=None):
     seen = {}
     compute = rewards.compute
 
-    def spy(reward_cfg, ctx):                  # the new term's per-step gain, where the task computes it
-        seen["delta"] = ctx.progress_delta_m.clone()
+    def spy(reward_cfg, ctx):                  # the step's gain and deficit, where the task computes them
+        seen["delta"], seen["behind"] = ctx.progress_delta_m.clone(), ctx.behind_furthest_m.clone()
         return compute(reward_cfg, ctx)
     rewards.compute = spy
 
     N = args.num_envs
-    s = torch.zeros(N)                          # arc length within the episode, rebuilt from the gains
-    best = torch.zeros(N)                       # the furthest point reached (what the old term measured from)
     new_sum, old_sum, behind, steps = (torch.zeros(N) for _ in range(4))
     done_eps = {"new": [], "old": [], "behind": [], "steps": []}
     obs = env.get_observations()
@@ -75,9 +74,7 @@ def main(argv=None):
         for _ in range(args.steps):
             obs, _, dones, _ = env.step(policy(obs))
             d = seen["delta"].cpu()
-            s += d
-            old = (s - best).clamp(-1.0, 1.0)
-            best = torch.maximum(best, s)
+            old = (d - seen["behind"].cpu()).clamp(-1.0, 1.0)
             new_sum += d
             old_sum += old
             behind += (old < 0).float()
@@ -85,7 +82,7 @@ def main(argv=None):
             for w in torch.nonzero(dones.cpu()).flatten().tolist():
                 for k, v in (("new", new_sum), ("old", old_sum), ("behind", behind), ("steps", steps)):
                     done_eps[k].append(float(v[w]))
-                for v in (s, best, new_sum, old_sum, behind, steps):
+                for v in (new_sum, old_sum, behind, steps):
                     v[w] = 0.0
     rewards.compute = compute
     n = len(done_eps["new"])

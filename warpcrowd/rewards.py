@@ -117,8 +117,8 @@ def blind_motion(c: StepContext):
     return (c.blind_speed_mps - BLIND_SAFE_SPEED_MPS).clamp(min=0.0)
 
 
-TERMS = {"progress": progress, "behind_furthest": behind_furthest, "path_deviation": path_deviation, "disturbance": disturbance,
-         "violation": violation, "goal": goal, "time": time, "action_rate": action_rate,
+TERMS = {"progress": progress, "behind_furthest": behind_furthest, "path_deviation": path_deviation,
+         "disturbance": disturbance, "violation": violation, "goal": goal, "time": time, "action_rate": action_rate,
          "approach": approach, "collision_course": collision_course, "blind_motion": blind_motion}
 
 
