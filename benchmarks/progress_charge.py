@@ -2,12 +2,13 @@
 
 Until db712c9 the progress term paid ``s - max(s so far)`` (s: arc length along the path [m]) instead of the
 step's gain ``s - s_previous``. This runs a policy in its training conditions (the training hallways, a density)
-and scores every step both ways from the same rollout: the task pays the new term, whose per-step values are read
-where the task computes them (``rewards.compute``), and the old one is rebuilt from them and the task's own
+and scores every step both ways from the same rollout: the step's gain (the ``progress`` term on its own) is read
+where the task computes it (``rewards.compute``), and the old term is rebuilt from it and the task's own
 ``behind_furthest_m`` (how far the robot was behind its furthest point at the step's start): old = clamp(gain -
-behind, -1, 1), as ``reward.behind_furthest`` re-creates it (tests/test_task.py). Reported per finished episode: the net progress (the new terms' sum), the old terms' sum, the
-charge (old - new, <= 0), the share of steps spent behind the furthest point, and the charge at the config's
-progress scale in units of the violation penalty.
+behind, -1, 1), which the default ``reward.behind_furthest = -progress`` pays (tests/test_task.py). Reported per
+finished episode: the net progress (the gains' sum), the old terms' sum, the charge (old - new, <= 0), the share
+of steps spent behind the furthest point, and the charge at the config's progress scale in units of the violation
+penalty.
 
 Success looks like: a JSON with the episode count and the numbers above; ``charge_per_episode`` 0 would mean the
 bug never touched this policy's rollouts.

@@ -464,11 +464,12 @@ def test_reward_terms_gradient():
     cfg = RewardConfig()
     x = dict(progress=torch.rand(N, generator=g) * 0.2 - 0.05, dist=torch.rand(N, generator=g) * 1.5 + 0.6,
              ratio=torch.rand(N, generator=g) * 0.8, act=torch.rand(N, 3, generator=g) * 2 - 1,
-             prev=torch.rand(N, 3, generator=g) * 2 - 1)
+             prev=torch.rand(N, 3, generator=g) * 2 - 1, behind=torch.rand(N, generator=g) * 0.5)
     viol, reached = torch.zeros(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool)
 
     def total(v):
-        ctx = rewards.StepContext(v["progress"], v["dist"], v["ratio"], viol, reached, v["act"], v["prev"])
+        ctx = rewards.StepContext(v["progress"], v["dist"], v["ratio"], viol, reached, v["act"], v["prev"],
+                                  v["behind"])
         return rewards.compute(cfg, ctx)[0].sum()
 
     leaves = {k: t.clone().requires_grad_(True) for k, t in x.items()}

@@ -34,12 +34,21 @@ def test_closing_speed_hand_computed():
 def only_term(name, scale, **ctx_fields):
     """rewards.compute over three worlds with every other term switched off; ``ctx_fields`` (N=3 tensors) fill the
     term's optional StepContext input."""
+    ctx_fields = {"behind_furthest_m": torch.zeros(3), **ctx_fields}
     ctx = rewards.StepContext(*(torch.zeros(3) for _ in range(5)), torch.zeros(3, 3), torch.zeros(3, 3), **ctx_fields)
-    cfg = RewardConfig(**{f: 0.0 for f in ("progress", "path_deviation", "disturbance", "violation", "goal",
-                                           "time", "action_rate")}, **{name: scale})
+    cfg = RewardConfig(**{**{f: 0.0 for f in ("progress", "behind_furthest", "path_deviation", "disturbance",
+                                              "violation", "goal", "time", "action_rate")}, name: scale})
     total, terms = rewards.compute(cfg, ctx)
     assert list(terms) == [name]
     return total
+
+
+def test_behind_furthest_charges_the_deficit_metre_for_metre():
+    """rewards.behind_furthest at its default scale: 0.5 a step for one path point (0.25 m) behind, hand-computed."""
+    assert RewardConfig().behind_furthest == -2.0
+    total = only_term("behind_furthest", RewardConfig().behind_furthest,
+                      behind_furthest_m=torch.tensor([0.0, 0.25, 1.0]))
+    torch.testing.assert_close(total, torch.tensor([0.0, -0.5, -2.0]))
 
 
 def test_approach_term_is_the_excess_over_the_safe_speed():
@@ -169,9 +178,9 @@ def test_path_deviation_counts_the_distance_beyond_the_tolerance():
 
     def cost(**tol):
         z = torch.zeros(3)
-        ctx = rewards.StepContext(z, dist, z, z.bool(), z.bool(), torch.zeros(3, 3), torch.zeros(3, 3), **tol)
-        cfg = RewardConfig(**{f: 0.0 for f in ("progress", "disturbance", "violation", "goal", "time",
-                                               "action_rate")}, path_deviation=-1.0)
+        ctx = rewards.StepContext(z, dist, z, z.bool(), z.bool(), torch.zeros(3, 3), torch.zeros(3, 3), z, **tol)
+        cfg = RewardConfig(**{f: 0.0 for f in ("progress", "behind_furthest", "disturbance", "violation", "goal",
+                                               "time", "action_rate")}, path_deviation=-1.0)
         return rewards.compute(cfg, ctx)[0]
 
     torch.testing.assert_close(cost(), torch.tensor([0.0, 0.0, -0.4]))               # the default 0.5 m

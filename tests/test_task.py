@@ -357,14 +357,15 @@ def test_collision_course_reward_reads_the_walkers_velocities(monkeypatch):
 
 
 def test_progress_reward_sums_to_the_net_progress_and_waiting_costs_nothing(monkeypatch):
-    """The progress term pays each step's gain in arc length along the path: over forward, backward and standing
-    phases the terms sum to the net progress read from the robot's pose (telescoping), and a robot standing
-    behind the furthest point it reached is charged nothing (before 2026-12-24 the gain was measured from that
-    furthest point, so waiting one path point behind cost 0.25 m of progress on every step)."""
+    """The progress term on its own (``behind_furthest`` off) pays each step's gain in arc length along the path:
+    over forward, backward and standing phases the terms sum to the net progress read from the robot's pose
+    (telescoping), and a robot standing behind the furthest point it reached is charged nothing by it (until
+    db712c9 the gain was measured from that furthest point; that charge is now the term ``behind_furthest``)."""
     from warpcrowd.config import RewardConfig
     from warpcrowd.task import WarpCrowdEnv
 
-    off = {f: 0.0 for f in ("path_deviation", "disturbance", "violation", "goal", "time", "action_rate")}
+    off = {f: 0.0 for f in ("behind_furthest", "path_deviation", "disturbance", "violation", "goal", "time",
+                            "action_rate")}
     env = WarpCrowdEnv(small_cfg(num_envs=1, peds=2, density=0.0, reward=RewardConfig(progress=1.0, **off)),
                        render_depth=False)
     seen = _spy_reward_terms(monkeypatch)
@@ -390,17 +391,17 @@ def test_progress_reward_sums_to_the_net_progress_and_waiting_costs_nothing(monk
     assert still[-6:] == [0.0] * 6, still                         # at rest behind its furthest point
 
 
-def test_behind_furthest_with_progress_recovers_the_reward_before_the_fix(monkeypatch):
-    """``reward.behind_furthest = -progress`` is there to reproduce the policies trained before db712c9: with it
-    each step's two terms must equal that old formula, ``clamp(s_t - max(0, s_1..s_t-1), -1, 1)``, computed here
-    from the robot's arc lengths alone (forward, back and standing phases, so the robot is behind its furthest
-    point for most of the second half, where the two forms differ)."""
+def test_the_default_progress_terms_are_the_reward_before_the_fix(monkeypatch):
+    """The default ``reward.behind_furthest = -progress`` (-2.0 against 2.0) keeps the progress reward every shipped
+    policy was trained with (before db712c9): each step's two terms must equal that old formula,
+    ``2 clamp(s_t - max(0, s_1..s_t-1), -1, 1)``, computed here from the robot's arc lengths alone (forward, back
+    and standing phases, so the robot is behind its furthest point for most of the second half, where the two
+    forms differ)."""
     from warpcrowd.config import RewardConfig
     from warpcrowd.task import WarpCrowdEnv
 
     off = {f: 0.0 for f in ("path_deviation", "disturbance", "violation", "goal", "time", "action_rate")}
-    env = WarpCrowdEnv(small_cfg(num_envs=1, peds=2, density=0.0,
-                                 reward=RewardConfig(progress=1.0, behind_furthest=-1.0, **off)), render_depth=False)
+    env = WarpCrowdEnv(small_cfg(num_envs=1, peds=2, density=0.0, reward=RewardConfig(**off)), render_depth=False)
     seen = _spy_reward_terms(monkeypatch)
     arc = lambda: float(env._path_progress(env.robot_pose()[0][:, :2])[1][0])  # noqa: E731
     record, charged = 0.0, 0.0                 # both arc lengths start at 0 on a reset, as before the fix
@@ -412,12 +413,12 @@ def test_behind_furthest_with_progress_recovers_the_reward_before_the_fix(monkey
             _, rew, dones, _ = env.step(torch.tensor([[-1.0 if phase == "stand" else 1.0, heading, 0.0]]))
             assert int(dones[0]) == 0, "the episode must not end in this test"
             s = arc()
-            old = min(1.0, max(-1.0, s - record))
+            old = 2.0 * min(1.0, max(-1.0, s - record))
             assert float(rew[0]) == pytest.approx(old, abs=1e-5)
             assert float(seen["progress"][0] + seen["behind_furthest"][0]) == pytest.approx(old, abs=1e-5)
             charged += float(seen["behind_furthest"][0])
             record = max(record, s)
-    assert charged < -1.0, "the robot stood behind its furthest point and was charged for it"
+    assert charged < -2.0, "the robot stood behind its furthest point and was charged for it"
 
 
 def test_a_trials_depth_noise_does_not_hang_on_the_batches_before_it():

@@ -383,8 +383,9 @@ class RewardConfig(_Validated):
     """Reward scales (legged_gym style: each term a named function in warpcrowd/rewards.py)."""
 
     progress: float = 2.0                 # per metre of progress along the path
-    behind_furthest: float = 0.0          # per metre behind the furthest path point reached, per step (off;
-                                          # -2.0 recovers the progress reward before db712c9, rewards.py)
+    behind_furthest: float = -2.0         # per metre behind the furthest path point reached, per step; at
+                                          # -progress the two terms are the progress reward every shipped policy
+                                          # learned with (0 = off; train/RESULTS.md, "The progress reward fixed")
     path_deviation: float = -0.1          # per metre away from the path, per step
     disturbance: float = -1.0             # per unit of contact_force_ratio (peak force / 130 N), per step
     violation: float = -10.0              # once, when 130 N is exceeded (ends the episode)

@@ -45,8 +45,8 @@ class StepContext:
     reached: torch.Tensor            # (N,) bool, goal reached
     actions: torch.Tensor            # (N, 3) clamped actions this step
     prev_actions: torch.Tensor       # (N, 3)
-    behind_furthest_m: torch.Tensor | None = None  # (N,) how far the robot was behind the furthest path point it
-                                                   # had reached, at the start of this step [m] (>= 0)
+    behind_furthest_m: torch.Tensor  # (N,) how far the robot was behind the furthest path point it had reached,
+                                     # at the start of this step [m] (>= 0)
     closing_speed_mps: torch.Tensor | None = None  # (N,) robot's fastest approach to anyone within
                                                    # APPROACH_GAP_M [m/s] (closing_speed); only when needed
     collision_course_mps: torch.Tensor | None = None  # (N,) fastest closing speed of anyone on a collision course
@@ -65,7 +65,8 @@ def behind_furthest(c: StepContext):
     """Metres behind the furthest path point reached, at the start of the step: a charge for every step spent
     having given ground. With ``behind_furthest = -progress`` the two terms sum to ``progress * (s_t - max_{t'<t}
     s_t')``, the progress reward every policy trained before 2026-12-24 (db712c9) learned with, both shipped ones
-    included (up to its clamp at +-1 m a step); off by default (train/RESULTS.md, "The progress reward fixed")."""
+    included (up to its clamp at +-1 m a step); on by default at -2.0 against progress 2.0, since two recipes
+    trained without it lost 6-9 points below 1.0 p/m^2 (train/RESULTS.md, "The progress reward fixed")."""
     return c.behind_furthest_m
 
 

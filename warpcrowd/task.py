@@ -292,9 +292,9 @@ class WarpCrowdEnv(VecEnv):
             terms["violation_multiplier"] = self.constraint.penalty(violation)
             rew = self.constraint.scale(rew + terms["violation_multiplier"])
         rew = torch.where(blowup, torch.zeros_like(rew), rew)
-        # this step's gain against the previous step's arc length, so an episode's progress terms sum to its net
-        # progress and backing off costs once, not on every step until regained (until 2026-12-24 the gain was
-        # measured from the furthest point reached: 0.5 reward a step for a robot waiting one path point behind)
+        # `progress` pays this step's gain against the previous step's arc length (its terms sum to the net
+        # progress); `behind_furthest` charges every step spent behind the furthest point reached (0.5 a step at
+        # the defaults for a robot waiting one path point behind), which together make the reward before db712c9
         self.path_s_m = s
         self.path_furthest_s_m = torch.maximum(self.path_furthest_s_m, s)
         self.prev_actions = self.actions
