@@ -301,6 +301,19 @@ def _spy_reward_terms(monkeypatch) -> dict:
     return seen
 
 
+def _drive_forward_back_stand(env):
+    """Drive one world's robot toward its goal for 2 s, away from it for 1.6 s, then brake for 1.4 s; yields
+    (phase, reward) after each control step and checks that the episode does not end."""
+    for phase, steps in (("forward", 20), ("back", 16), ("stand", 14)):
+        for _ in range(steps):
+            g = env.get_observations()["state"][0, 7:9]           # unit vector to the goal, robot frame
+            heading = float(torch.atan2(g[1], g[0])) / np.pi + (1.0 if phase == "back" else 0.0)
+            heading = (heading + 1.0) % 2.0 - 1.0
+            _, rew, dones, _ = env.step(torch.tensor([[-1.0 if phase == "stand" else 1.0, heading, 0.0]]))
+            assert int(dones[0]) == 0, "the episode must not end in this test"
+            yield phase, float(rew[0])
+
+
 def test_blind_motion_reward_charges_sideways_driving(monkeypatch):
     """Switched on, the blind-motion term charges each world its own speed beyond 0.2 m/s where no camera looks,
     judged from the robot's state after the step by the evaluation's numpy blind_motion (a second implementation)."""
@@ -371,19 +384,12 @@ def test_progress_reward_sums_to_the_net_progress_and_waiting_costs_nothing(monk
     seen = _spy_reward_terms(monkeypatch)
     arc = lambda: float(env._path_progress(env.robot_pose()[0][:, :2])[1][0])  # noqa: E731
     s0, paid, still, furthest = arc(), 0.0, [], 0.0
-    for phase, steps in (("forward", 20), ("back", 16), ("stand", 14)):
-        for _ in range(steps):
-            g = env.get_observations()["state"][0, 7:9]           # unit vector to the goal, robot frame
-            heading = float(torch.atan2(g[1], g[0])) / np.pi + (1.0 if phase == "back" else 0.0)
-            heading = (heading + 1.0) % 2.0 - 1.0
-            speed = -1.0 if phase == "stand" else 1.0
-            _, rew, dones, _ = env.step(torch.tensor([[speed, heading, 0.0]]))
-            assert int(dones[0]) == 0, "the episode must not end in this test"
-            assert float(rew[0]) == pytest.approx(float(seen["progress"][0]), abs=1e-6)
-            paid += float(rew[0])
-            furthest = max(furthest, arc())
-            if phase == "stand":
-                still.append(float(rew[0]))
+    for phase, rew in _drive_forward_back_stand(env):
+        assert rew == pytest.approx(float(seen["progress"][0]), abs=1e-6)
+        paid += rew
+        furthest = max(furthest, arc())
+        if phase == "stand":
+            still.append(rew)
     s_end = arc()
     assert s_end > s0 + 0.3, "the robot must have made net progress"
     assert s_end < furthest - 0.2, "and stand behind the furthest point it reached"
@@ -405,19 +411,13 @@ def test_the_default_progress_terms_are_the_reward_before_the_fix(monkeypatch):
     seen = _spy_reward_terms(monkeypatch)
     arc = lambda: float(env._path_progress(env.robot_pose()[0][:, :2])[1][0])  # noqa: E731
     record, charged = 0.0, 0.0                 # both arc lengths start at 0 on a reset, as before the fix
-    for phase, steps in (("forward", 20), ("back", 16), ("stand", 14)):
-        for _ in range(steps):
-            g = env.get_observations()["state"][0, 7:9]
-            heading = float(torch.atan2(g[1], g[0])) / np.pi + (1.0 if phase == "back" else 0.0)
-            heading = (heading + 1.0) % 2.0 - 1.0
-            _, rew, dones, _ = env.step(torch.tensor([[-1.0 if phase == "stand" else 1.0, heading, 0.0]]))
-            assert int(dones[0]) == 0, "the episode must not end in this test"
-            s = arc()
-            old = 2.0 * min(1.0, max(-1.0, s - record))
-            assert float(rew[0]) == pytest.approx(old, abs=1e-5)
-            assert float(seen["progress"][0] + seen["behind_furthest"][0]) == pytest.approx(old, abs=1e-5)
-            charged += float(seen["behind_furthest"][0])
-            record = max(record, s)
+    for _, rew in _drive_forward_back_stand(env):
+        s = arc()
+        old = 2.0 * min(1.0, max(-1.0, s - record))
+        assert rew == pytest.approx(old, abs=1e-5)
+        assert float(seen["progress"][0] + seen["behind_furthest"][0]) == pytest.approx(old, abs=1e-5)
+        charged += float(seen["behind_furthest"][0])
+        record = max(record, s)
     assert charged < -2.0, "the robot stood behind its furthest point and was charged for it"
 
 
