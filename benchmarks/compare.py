@@ -7,6 +7,12 @@ Each file is one evaluation at one trial seed; A's and B's files are paired tria
 so give both methods the same seeds. A side's files must hold one policy: the same checkpoint digest
 (checkpoint_sha256, whatever the file was called), or the same baseline. Each side is named by its method and, for a
 checkpoint, the first 8 hex digits of its digest. Prints a markdown table; --out writes the numbers as JSON.
+
+Where the two sides ran in other conditions (the crowd, the robot, the physics: a comparison of the same weights on
+two drives is one), it says so and --out records them: the difference is then the condition's as well as the
+method's. --only FIELD=VALUE keeps the trials whose records have that value on both sides, e.g. --only
+traffic_side=right for the right-hand trials of a mixed-traffic evaluation (the side is drawn from a stream of its
+own, so those trials are the right-hand evaluation's same trials).
 """
 import argparse
 import datetime
@@ -18,6 +24,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from warpcrowd import stats  # noqa: E402
+from warpcrowd.trained import DYNAMICS_SECTIONS, PROTOCOL_KEYS  # noqa: E402
 
 
 def policy_key(meta: dict, path: str) -> str:
@@ -55,6 +62,42 @@ def check_same_protocol(files_metas: list[tuple[str, dict]]) -> None:
                 f"{k} is {ref[k]!r} in {ref_file} and {got[k]!r} in {f}" for k in differ))
 
 
+def conditions_of(meta: dict) -> dict:
+    """What a file's trials ran in besides the trials themselves: the crowd (not its density, which the trial sets)
+    and the dynamics sections (warpcrowd.trained.DYNAMICS_SECTIONS)."""
+    cfg = meta.get("config") or {}
+    return {f"{sec}.{k}": v for sec in ("crowd", *DYNAMICS_SECTIONS) for k, v in (cfg.get(sec) or {}).items()
+            if (sec, k) not in PROTOCOL_KEYS}
+
+
+def condition_differences(meta_a: dict, meta_b: dict) -> list[str]:
+    """The settings both files record and hold different values of (an older file records fewer)."""
+    ca, cb = conditions_of(meta_a), conditions_of(meta_b)
+    return [f"{k} {ca[k]!r} (A) / {cb[k]!r} (B)" for k in sorted(set(ca) & set(cb)) if ca[k] != cb[k]]
+
+
+def parse_only(items: list[str]) -> dict:
+    """--only FIELD=VALUE pairs; VALUE is read as JSON where it parses (true, 1.0), else as a string."""
+    out = {}
+    for item in items:
+        field, sep, value = item.partition("=")
+        if not sep or not field:
+            raise SystemExit(f"error: --only {item!r}: expected FIELD=VALUE, e.g. traffic_side=right")
+        try:
+            out[field] = json.loads(value)
+        except json.JSONDecodeError:
+            out[field] = value
+    return out
+
+
+def select(trials: list[dict], only: dict, side: str) -> list[dict]:
+    """The trials whose records hold every --only value (a field a record lacks is an error naming it)."""
+    for field in only:
+        if trials and field not in trials[0]:
+            raise SystemExit(f"error: --only {field}: side {side}'s trial records have no field {field!r}")
+    return [t for t in trials if all(t.get(f) == v for f, v in only.items())]
+
+
 def load(paths, metas_out: list | None = None):
     """One side's trials over its trial-seed files; the files must hold one policy. ``metas_out`` collects
     (file, meta) pairs for ``check_same_protocol``."""
@@ -90,12 +133,23 @@ def main(argv=None):
     ap.add_argument("--b", nargs="+", required=True, help="method B's eval JSONs, the same trial seeds")
     ap.add_argument("--key", default="success", choices=["success", "reached_goal", "violation", "contact"],
                     help="the per-trial boolean to compare (default: success)")
+    ap.add_argument("--only", action="append", default=[], metavar="FIELD=VALUE",
+                    help="keep only the trials whose records have this value, on both sides (repeatable)")
     ap.add_argument("--out", help="write the comparison as JSON here")
     args = ap.parse_args(argv)
+    only = parse_only(args.only)
     metas = []
     ta, na, sa = load(args.a, metas)
+    nfiles_a = len(metas)
     tb, nb, sb = load(args.b, metas)
     check_same_protocol(metas)
+    ta, tb = select(ta, only, "A"), select(tb, only, "B")
+    if not ta:
+        raise SystemExit(f"error: no trial of A has {only}")
+    differ = condition_differences(metas[0][1], metas[nfiles_a][1])
+    if differ:
+        print("note: A and B ran in other conditions, so the difference is theirs as well as the methods': "
+              + "; ".join(differ), file=sys.stderr)
     try:
         res = stats.compare(ta, tb, key=args.key)
     except ValueError as e:
@@ -111,7 +165,8 @@ def main(argv=None):
     if args.out:
         meta = {"command": "python benchmarks/compare.py " + shlex.join(sys.argv[1:] if argv is None else argv),
                 "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                "a": sa, "b": sb}    # each input's card, date and command: where the compared numbers were made
+                "a": sa, "b": sb,    # each input's card, date and command: where the compared numbers were made
+                "only": only, "conditions_differ": differ}
         json.dump({"meta": meta, "a": args.a, "b": args.b, "key": args.key, "bins": res}, open(args.out, "w"), indent=1)
     return res
 

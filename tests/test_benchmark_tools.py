@@ -302,11 +302,16 @@ def test_results_table_violation_readout_against_hand_counts(tmp_path, capsys):
     assert rt.violation_readout(trials)["collision_course_mean_s"] is None
 
 
-def _eval_file(path, seed, successes, *, method="checkpoint:model_50.pt", sha="ab" * 32, layout_seed=1):
+def _eval_file(path, seed, successes, *, method="checkpoint:model_50.pt", sha="ab" * 32, layout_seed=1,
+               crowd=None, sides=None):
     trials = [{"seed": seed, "trial": i, "bin": "=1.0", "density": 1.0, "layout": i % 3, "episode": i,
                "rng_key": 1000 + i, "success": s} for i, s in enumerate(successes)]
+    for t, side in zip(trials, sides or []):
+        t["traffic_side"] = side
     config = {"scene": {"num_layouts": 3, "layout_seed": layout_seed, "stage_paths": []},
               "task": {"goal_distance_m": 5.0, "episodes_per_layout": 32}}
+    if crowd is not None:
+        config["crowd"] = crowd
     meta = {"seed": seed, "method": method, "checkpoint_sha256": sha, "config": config}
     path.write_text(json.dumps({"meta": meta, "trials": trials}))
     return str(path)
@@ -333,6 +338,33 @@ def test_compare_cli_names_each_side_by_its_weights_and_refuses_a_mixed_side(tmp
     base = [_eval_file(tmp_path / f"f{s}.json", s, [False] * 8, method="baseline:freeze", sha=None) for s in (0, 1)]
     cmp.main(["--a", *base, "--b", *b])
     assert capsys.readouterr().out.splitlines()[0].startswith("A = baseline:freeze, B = ")
+
+
+def test_compare_cli_says_when_the_sides_ran_in_other_crowds_and_keeps_the_trials_asked_for(tmp_path, capsys):
+    """A mixed-traffic evaluation against a right-hand one: compare.py names the crowd setting that differs (not
+    the density, which the trial sets) and records it; --only traffic_side=right pairs the right-hand trials alone,
+    here the 4 of 8 that A won in right-hand traffic against B's 2 of the same 4."""
+    cmp = _load("compare")
+    sides = ["right", "left"] * 4
+    a = [_eval_file(tmp_path / "a0.json", 0, [True, False] * 4, sides=sides,
+                    crowd={"traffic_side": "random", "density_ppm2": 1.6})]
+    b = [_eval_file(tmp_path / "b0.json", 0, [True, True, False, True] * 2, sha="cd" * 32, sides=["right"] * 8,
+                    crowd={"traffic_side": "right", "density_ppm2": 1.0})]
+    out = str(tmp_path / "c.json")
+    res = cmp.main(["--a", *a, "--b", *b, "--out", out])
+    assert "crowd.traffic_side 'random' (A) / 'right' (B)" in capsys.readouterr().err
+    assert res["=1.0"]["n"] == 8 and json.load(open(out))["meta"]["conditions_differ"] == [
+        "crowd.traffic_side 'random' (A) / 'right' (B)"]
+    right = cmp.main(["--a", *a, "--b", *b, "--only", "traffic_side=right"])["=1.0"]
+    assert (right["n"], right["a"], right["b"], right["a_only"], right["b_only"]) == (4, 1.0, 0.5, 2, 0)
+    with pytest.raises(SystemExit, match="no field 'lane'"):
+        cmp.main(["--a", *a, "--b", *b, "--only", "lane=1"])
+    with pytest.raises(SystemExit, match="expected FIELD=VALUE"):
+        cmp.main(["--a", *a, "--b", *b, "--only", "traffic_side"])
+    same = [_eval_file(tmp_path / "s0.json", 0, [True] * 8, sha="cd" * 32, crowd={"traffic_side": "random"})]
+    capsys.readouterr()
+    cmp.main(["--a", *a, "--b", *same])
+    assert "other conditions" not in capsys.readouterr().err
 
 
 def test_compare_cli_refuses_trials_in_other_hallways(tmp_path):

@@ -209,6 +209,29 @@ def test_protocol_evaluates_without_the_training_randomisation():
     assert base.randomization.traction_scale == (0.5, 1.0)
 
 
+def test_protocol_evaluates_in_its_own_crowd_not_the_training_one():
+    """Found in the nineteenth session: a checkpoint trained among 30 % inattentive walkers, or in mixed traffic,
+    was evaluated in that crowd and paired trial by trial with methods tested in the default one. The protocol's
+    crowd is now the evaluation's; the crowd trained in is said (not its density, the protocol's levels), and
+    --set crowd.* still picks another."""
+    from warpcrowd.cli import apply_overrides
+    from warpcrowd.config import CrowdConfig
+
+    trained = WarpCrowdConfig()
+    trained.crowd.inattentive_fraction = 0.3
+    trained.crowd.traffic_side = "random"
+    trained.crowd.density_range_ppm2 = (0.0, 1.6)                        # a curriculum: not a difference
+    trained.robot.heading_follows_motion = True                          # the policy's robot is kept
+    base = trained_mod.protocol_base(trained)
+    assert base.crowd == CrowdConfig() and base.robot.heading_follows_motion
+    assert trained.crowd.traffic_side == "random"                        # the checkpoint's config untouched
+    assert trained_mod.training_differences(trained, base) == []         # the dynamics are the same
+    assert trained_mod.training_differences(trained, base, ("crowd",)) == [
+        "crowd.inattentive_fraction 0.3 -> 0.2", "crowd.traffic_side 'random' -> 'right'"]
+    apply_overrides(base, ["crowd.traffic_side=left"])
+    assert base.crowd.left_traffic_prob == 1.0
+
+
 def test_all_baselines_run(small_env):
     env = small_env
     specs = ev.trial_grid(4, 0, len(env.layouts), env.episodes.episodes_per_layout)
@@ -262,6 +285,22 @@ def test_checkpoint_from_a_one_iteration_run_evaluates(tmp_path, small_env):
     assert len(res["trials"]) == 4 and res["meta"]["checkpoint_sha256"]
     assert res["meta"]["differs_from_training"] == []                    # trained and evaluated alike
     assert all(k in res["trials"][0] for k in RECORD_KEYS)
+
+    # the same weights, stored as trained in mixed traffic among more inattentive walkers: evaluated in the
+    # protocol's crowd all the same (every trial right-hand traffic), and the file says what differs
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    state["infos"]["warpcrowd_cfg"]["crowd"].update(inattentive_fraction=0.3, traffic_side="random")
+    other_crowd = str(tmp_path / "other_crowd.pt")
+    torch.save(state, other_crowd)
+    out = str(tmp_path / "other_crowd.json")
+    assert evaluate.main(["--checkpoint", other_crowd, "--trials", "4", *SMALL, "--episode_length_s", "2",
+                          "--out", out]) == 0
+    with open(out) as f:
+        res = json.load(f)
+    assert res["meta"]["config"]["crowd"]["inattentive_fraction"] == 0.2
+    assert {t["traffic_side"] for t in res["trials"]} == {"right"}
+    assert res["meta"]["differs_from_training"] == ["crowd.inattentive_fraction 0.3 -> 0.2",
+                                                    "crowd.traffic_side 'random' -> 'right'"]
 
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")

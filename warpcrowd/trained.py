@@ -13,7 +13,7 @@ from __future__ import annotations
 import copy
 import sys
 
-from warpcrowd.config import ConfigError, RandomizationConfig, WarpCrowdConfig
+from warpcrowd.config import ConfigError, CrowdConfig, RandomizationConfig, WarpCrowdConfig
 
 
 def checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
@@ -39,13 +39,16 @@ def checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
 
 
 def protocol_base(trained: WarpCrowdConfig | None) -> WarpCrowdConfig | None:
-    """The starting config of an evaluation (or a played trial) from a checkpoint's: the same robot and physics, but no domain
-    randomisation (a training aid; the protocol's robot is the nominal one). ``--set randomization.*`` turns
-    it on again, e.g. to measure robustness to a slippery floor."""
+    """The starting config of an evaluation (or a played trial) from a checkpoint's: the same robot and physics,
+    but no domain randomisation (a training aid; the protocol's robot is the nominal one) and the protocol's crowd,
+    not the one trained in (a policy trained among more inattentive walkers, or in mixed traffic, is tested in the
+    crowd every other method is). ``--set randomization.*`` and ``--set crowd.*`` change them again, e.g. to
+    measure robustness to a slippery floor or left-hand traffic."""
     if trained is None:
         return None
     cfg = copy.deepcopy(trained)
     cfg.randomization = RandomizationConfig()
+    cfg.crowd = CrowdConfig()
     return cfg
 
 
@@ -54,16 +57,21 @@ def protocol_base(trained: WarpCrowdConfig | None) -> WarpCrowdConfig | None:
 # trained otherwise is evaluated in physics it has not seen: said, not silent. The separation shield counts too: it
 # scales the command between the policy and the drive, so a policy trained behind it acts in other dynamics without it.
 DYNAMICS_SECTIONS = ("physics", "robot", "pedestrian", "contact", "randomization", "shield")
+# The crowd is the test's, not the policy's (protocol_base), so a run in another crowd than the training one is said
+# too; its density is the protocol's own business (the evaluation's levels), never a difference.
+CROWD_SECTIONS = ("crowd",)
+PROTOCOL_KEYS = {("crowd", "density_ppm2"), ("crowd", "density_range_ppm2")}
 
 
-def training_differences(trained: WarpCrowdConfig | None, evaluated: WarpCrowdConfig) -> list[str]:
-    """``"section.key trained -> evaluated"`` for every dynamics setting of the evaluation that differs from the
-    checkpoint's training config (empty when there is none to compare with)."""
+def training_differences(trained: WarpCrowdConfig | None, evaluated: WarpCrowdConfig,
+                         sections: tuple[str, ...] = DYNAMICS_SECTIONS) -> list[str]:
+    """``"section.key trained -> evaluated"`` for every setting of ``sections`` (default: the dynamics) in which
+    the evaluation differs from the checkpoint's training config (empty when there is none to compare with)."""
     if trained is None:
         return []
     a, b = trained.to_dict(), evaluated.to_dict()
     return [f"{sec}.{key} {a[sec][key]!r} -> {b[sec][key]!r}"
-            for sec in DYNAMICS_SECTIONS for key in a[sec] if a[sec][key] != b[sec][key]]
+            for sec in sections for key in a[sec] if a[sec][key] != b[sec][key] and (sec, key) not in PROTOCOL_KEYS]
 
 
 def resolve_checkpoints(paths: list[str]) -> list[str]:
@@ -94,8 +102,8 @@ def ensemble_cfg(checkpoints: list[str]) -> WarpCrowdConfig | None:
 def run_config(args, checkpoints: list[str], verb: str, adjust=None) -> tuple[WarpCrowdConfig, list[str]]:
     """The config a command runs ``checkpoints`` (none: a baseline) in, and its differences from their training:
     :func:`protocol_base` of :func:`ensemble_cfg`, the common flags over it (``cli.config_from_args``), then
-    ``adjust(cfg)`` (the command's own flags), then ``--set``. A dynamics setting that differs from training is
-    named on stderr ("{verb} in other dynamics ...")."""
+    ``adjust(cfg)`` (the command's own flags), then ``--set``. A dynamics or crowd setting that differs from
+    training is named on stderr ("{verb} in other dynamics ...", "{verb} in another crowd ...") and returned."""
     from warpcrowd.cli import apply_overrides, config_from_args
 
     trained = ensemble_cfg(checkpoints) if checkpoints else None
@@ -107,4 +115,9 @@ def run_config(args, checkpoints: list[str], verb: str, adjust=None) -> tuple[Wa
     if differences:
         print(f"[warpcrowd] note: {verb} in other dynamics than the checkpoint was trained in (trained -> {verb}): "
               + "; ".join(differences) + ". Pass the flags or --set to match them.", file=sys.stderr)
-    return cfg, differences
+    crowd = training_differences(trained, cfg, CROWD_SECTIONS)
+    if crowd:
+        print(f"[warpcrowd] note: {verb} in another crowd than the checkpoint was trained in (trained -> {verb}): "
+              + "; ".join(crowd) + ". The protocol's crowd is the same for every method; --set crowd.* changes it.",
+              file=sys.stderr)
+    return cfg, differences + crowd
