@@ -24,7 +24,7 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from warpcrowd import stats  # noqa: E402
-from warpcrowd.trained import DYNAMICS_SECTIONS, PROTOCOL_KEYS  # noqa: E402
+from warpcrowd.trained import CROWD_SECTIONS, DYNAMICS_SECTIONS, PROTOCOL_KEYS  # noqa: E402
 
 
 def policy_key(meta: dict, path: str) -> str:
@@ -64,9 +64,9 @@ def check_same_protocol(files_metas: list[tuple[str, dict]]) -> None:
 
 def conditions_of(meta: dict) -> dict:
     """What a file's trials ran in besides the trials themselves: the crowd (not its density, which the trial sets)
-    and the dynamics sections (warpcrowd.trained.DYNAMICS_SECTIONS)."""
+    and the dynamics sections: what train/eval.py says differs from training (warpcrowd.trained.run_config)."""
     cfg = meta.get("config") or {}
-    return {f"{sec}.{k}": v for sec in ("crowd", *DYNAMICS_SECTIONS) for k, v in (cfg.get(sec) or {}).items()
+    return {f"{sec}.{k}": v for sec in (*CROWD_SECTIONS, *DYNAMICS_SECTIONS) for k, v in (cfg.get(sec) or {}).items()
             if (sec, k) not in PROTOCOL_KEYS}
 
 

@@ -66,7 +66,8 @@ def behind_furthest(c: StepContext):
     having given ground. With ``behind_furthest = -progress`` the two terms sum to ``progress * (s_t - max_{t'<t}
     s_t')``, the progress reward every policy trained before 2026-12-24 (db712c9) learned with, the three shipped ones
     included (up to its clamp at +-1 m a step). On by default at -2.0 against progress 2.0: of three runs of the
-    look_tied recipe trained without it, two lost 6-9 points below 1.0 p/m^2 and one was level (train/RESULTS.md, "The progress reward fixed", "The A/B at one code state")."""
+    look_tied recipe trained without it, two lost 6-9 points below 1.0 p/m^2 and one was level (train/RESULTS.md,
+    "The progress reward fixed", "The A/B at one code state")."""
     return c.behind_furthest_m
 
 
