@@ -12,7 +12,8 @@ Where the two sides ran in other conditions (the crowd, the robot, the physics: 
 two drives is one), it says so and --out records them: the difference is then the condition's as well as the
 method's. --only FIELD=VALUE keeps the trials whose records have that value on both sides, e.g. --only
 traffic_side=right for the right-hand trials of a mixed-traffic evaluation (the side is drawn from a stream of its
-own, so those trials are the right-hand evaluation's same trials).
+own, so those trials are the right-hand evaluation's same trials, and the two crowds' traffic_side settings are then
+no difference of conditions).
 """
 import argparse
 import datetime
@@ -70,10 +71,30 @@ def conditions_of(meta: dict) -> dict:
             if (sec, k) not in PROTOCOL_KEYS}
 
 
-def condition_differences(meta_a: dict, meta_b: dict) -> list[str]:
-    """The settings both files record and hold different values of (an older file records fewer)."""
+# A setting that each trial's record resolves: crowd.traffic_side "random" draws a side per trial and the record
+# says which ("traffic_side"), so trials kept by --only traffic_side=right ran in a right-hand crowd on both sides.
+RESOLVED_PER_TRIAL = {"crowd.traffic_side": "traffic_side"}
+
+
+def condition_differences(meta_a: dict, meta_b: dict, trials_a: list[dict] = (), trials_b: list[dict] = ()) -> list[str]:
+    """The settings both files record and hold different values of (an older file records fewer). A setting in
+    RESOLVED_PER_TRIAL is no difference where the compared trials' records hold the same values of it on both
+    sides."""
     ca, cb = conditions_of(meta_a), conditions_of(meta_b)
-    return [f"{k} {ca[k]!r} (A) / {cb[k]!r} (B)" for k in sorted(set(ca) & set(cb)) if ca[k] != cb[k]]
+    out = []
+    for k in sorted(set(ca) & set(cb)):
+        field = RESOLVED_PER_TRIAL.get(k)
+        if ca[k] == cb[k] or (field and _same_per_trial(trials_a, trials_b, field)):
+            continue
+        out.append(f"{k} {ca[k]!r} (A) / {cb[k]!r} (B)")
+    return out
+
+
+def _same_per_trial(trials_a: list[dict], trials_b: list[dict], field: str) -> bool:
+    """Both sides' trials record ``field``, and with the same set of values."""
+    if not trials_a or not trials_b or not all(field in t for t in (*trials_a, *trials_b)):
+        return False
+    return {t[field] for t in trials_a} == {t[field] for t in trials_b}
 
 
 def parse_only(items: list[str]) -> dict:
@@ -144,9 +165,10 @@ def main(argv=None):
     tb, nb, sb = load(args.b, metas)
     check_same_protocol(metas)
     ta, tb = select(ta, only, "A"), select(tb, only, "B")
-    if not ta:
-        raise SystemExit(f"error: no trial of A has {only}")
-    differ = condition_differences(metas[0][1], metas[nfiles_a][1])
+    for side, kept in (("A", ta), ("B", tb)):
+        if not kept:
+            raise SystemExit(f"error: no trial of {side} has {only}")
+    differ = condition_differences(metas[0][1], metas[nfiles_a][1], ta, tb)   # of the trials kept
     if differ:
         print("note: A and B ran in other conditions, so the difference is theirs as well as the methods': "
               + "; ".join(differ), file=sys.stderr)

@@ -13,6 +13,11 @@ of the offset with each outcome, and a two-sided permutation p-value.
 
 Runs on different cards or calls can be compared this way because each row is a whole run's rate, but a
 correlation across runs is not a cause: the runs differ in more than their side.
+
+``--curves FILE...`` (training curves, ``benchmarks/tb_curves.py --out``) adds, for each run of the same name
+there, the training log's ``Episode/offset_to_traffic_side_m`` at every iteration it kept, and the rank
+correlation at each iteration of that early side with the evaluated side and with success below 1.0: how soon a
+training run tells whether it will keep to the crowd's side (a run that will not can then be stopped early).
 """
 from __future__ import annotations
 
@@ -27,6 +32,8 @@ import numpy as np
 
 BINS = ("<1.0", "=1.0", ">1.0")
 OUTCOMES = ("success_<1.0", "success_=1.0", "success_>1.0", "person_started_per_100", "robot_started_per_100")
+SIDE_TAG = "Episode/offset_to_traffic_side_m"     # train/run.py's log of the side kept (warpcrowd/task.py)
+EARLY_AGAINST = ("offset_to_traffic_side_median_m", "success_<1.0")
 
 
 def run_row(paths) -> dict:
@@ -48,6 +55,40 @@ def run_row(paths) -> dict:
         s = [t["success"] for t in trials if t["bin"] == b]
         row[f"success_{b}"] = float(np.mean(s)) if s else None
     return row
+
+
+def training_sides(curve_files) -> dict[str, dict[int, float]]:
+    """{run name: {iteration: the training log's side [m]}} over the runs of these curves files that logged it."""
+    out = {}
+    for f in curve_files:
+        runs = json.load(open(f)).get("runs")
+        if not isinstance(runs, dict):
+            raise SystemExit(f"{f}: no 'runs' (benchmarks/tb_curves.py --out writes one entry per log dir)")
+        for name, run in runs.items():
+            points = (run.get("curves") or {}).get(SIDE_TAG)
+            if points:
+                if name in out:
+                    raise SystemExit(f"run {name!r} has the side curve in two curves files; give one")
+                out[name] = {int(it): float(v) for it, v in points}
+    return out
+
+
+def early_side_correlations(rows: dict, permutations: int) -> dict:
+    """At each training iteration that at least 3 runs logged: Spearman's rho of the training log's side then with
+    each of EARLY_AGAINST (the evaluated side, success below 1.0) over those runs."""
+    with_log = {n: r for n, r in rows.items() if r.get("training_side_m")}
+    iterations = sorted({it for r in with_log.values() for it in r["training_side_m"]})
+    out = {}
+    for it in iterations:
+        have = [r for r in with_log.values() if it in r["training_side_m"]]
+        if len(have) < 3:
+            continue
+        early = [r["training_side_m"][it] for r in have]
+        out[it] = {"runs": len(have)}
+        for k in EARLY_AGAINST:
+            rho, p = spearman(early, [r[k] for r in have], permutations)
+            out[it][k] = {"spearman_rho": rho, "p_permutation": p}
+    return out
 
 
 def ranks(x) -> np.ndarray:
@@ -82,6 +123,8 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", nargs="+", action="append", required=True, metavar=("NAME", "FILE"),
                     help="a run's name and its eval JSON files (repeat for every run)")
+    ap.add_argument("--curves", nargs="+", default=[], metavar="FILE",
+                    help="training curves JSONs (benchmarks/tb_curves.py): add each run's logged side by name")
     ap.add_argument("--permutations", type=int, default=100_000, help="for the p-values (>= 1000)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
@@ -98,6 +141,11 @@ def main(argv=None) -> dict:
         rho, p = (spearman([r["offset_to_traffic_side_median_m"] for r in have], [r[k] for r in have],
                            args.permutations) if len(have) >= 3 else (float("nan"), float("nan")))
         corr[k] = {"spearman_rho": rho, "p_permutation": p, "runs": len(have)}
+    sides = training_sides(args.curves)
+    for name, row in rows.items():
+        if name in sides:
+            row["training_side_m"] = sides[name]
+    early = early_side_correlations(rows, args.permutations) if args.curves else {}
 
     print(f"| run | offset to the crowd's side [m] | success {' / '.join(BINS)} [%] | violations started by people / "
           "robot per 100 trials |\n| --- | --- | --- | --- |")
@@ -108,10 +156,20 @@ def main(argv=None) -> dict:
     print(f"\nSpearman's rho of the offset with, across {len(rows)} runs (two-sided permutation p):")
     for k, c in corr.items():
         print(f"  {k}: {c['spearman_rho']:+.2f} (p = {c['p_permutation']:.3g}; {c['runs']} runs)")
+    if args.curves:
+        logged = sorted(n for n, r in rows.items() if r.get("training_side_m"))
+        print(f"\nThe training log's side at each iteration against the outcome, over the {len(logged)} runs that "
+              f"logged it ({', '.join(logged) or 'none'}):\n| iteration | runs | rho with the evaluated side (p) | "
+              "rho with success <1.0 (p) |\n| --- | --- | --- | --- |")
+        for it, c in early.items():
+            print(f"| {it} | {c['runs']} | " + " | ".join(
+                f"{c[k]['spearman_rho']:+.2f} ({c[k]['p_permutation']:.3g})" for k in EARLY_AGAINST) + " |")
     report = {"benchmark": "side_vs_outcome",
               "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "command": shlex.join(["python", "benchmarks/side_vs_outcome.py", *(argv or sys.argv[1:])]),
               "runs": rows, "correlation_with_offset": corr, "permutations": args.permutations}
+    if args.curves:
+        report["training_side_correlation_by_iteration"] = early
     if args.out:
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         with open(args.out, "w") as f:

@@ -190,6 +190,27 @@ def test_side_vs_outcome_spearman_against_scipy_docs_and_hand_counts(tmp_path):
     with pytest.raises(SystemExit):
         sv.main(["--run", "a", a, "--run", "b", b])       # two runs: no rank correlation
 
+    # --curves: the training log's side by iteration, matched to the runs by name. At iteration 0 the logs rank
+    # the runs in reverse (rho -1 with the evaluated sides 0.0 / 0.3 / 0.6), at 50 in order (+1); iteration 25,
+    # logged by two runs only, has no correlation; run d, not evaluated, is left out
+    tag = "Episode/offset_to_traffic_side_m"
+    curves = {"runs": {"a": {"curves": {tag: [[0, 0.3], [25, 0.0], [50, -0.1]]}},
+                       "b": {"curves": {tag: [[0, 0.2], [25, 0.1], [50, 0.1]]}},
+                       "c": {"curves": {tag: [[0, 0.1], [50, 0.2]]}},
+                       "d": {"curves": {tag: [[0, 9.0], [25, 9.0], [50, 9.0]]}},
+                       "e": {"curves": {"Episode/success": [[0, 0.5]]}}}}
+    cf = tmp_path / "curves.json"
+    cf.write_text(json.dumps(curves))
+    rep = sv.main(["--run", "a", a, "--run", "b", b, "--run", "c", c, "--curves", str(cf), "--permutations", "2000"])
+    early = rep["training_side_correlation_by_iteration"]
+    assert sorted(early) == [0, 50] and early[0]["runs"] == 3
+    assert early[0]["offset_to_traffic_side_median_m"]["spearman_rho"] == pytest.approx(-1.0)
+    assert early[50]["offset_to_traffic_side_median_m"]["spearman_rho"] == pytest.approx(1.0)
+    assert early[50]["success_<1.0"]["spearman_rho"] == pytest.approx(0.8660254, abs=1e-6)   # b and c tie at 1.0
+    assert rep["runs"]["c"]["training_side_m"] == {0: 0.1, 50: 0.2}
+    with pytest.raises(SystemExit, match="in two curves files"):
+        sv.main(["--run", "a", a, "--run", "b", b, "--run", "c", c, "--curves", str(cf), str(cf)])
+
 
 @pytest.mark.parametrize("arg, message", [("benchmarks", "must be a folder under checkpoints/"),
                                           ("checkpoints/no_such_run", "does not exist in this checkout")])
@@ -355,8 +376,15 @@ def test_compare_cli_says_when_the_sides_ran_in_other_crowds_and_keeps_the_trial
     assert "crowd.traffic_side 'random' (A) / 'right' (B)" in capsys.readouterr().err
     assert res["=1.0"]["n"] == 8 and json.load(open(out))["meta"]["conditions_differ"] == [
         "crowd.traffic_side 'random' (A) / 'right' (B)"]
-    right = cmp.main(["--a", *a, "--b", *b, "--only", "traffic_side=right"])["=1.0"]
+    capsys.readouterr()
+    right = cmp.main(["--a", *a, "--b", *b, "--only", "traffic_side=right", "--out", out])["=1.0"]
     assert (right["n"], right["a"], right["b"], right["a_only"], right["b_only"]) == (4, 1.0, 0.5, 2, 0)
+    # the kept trials ran in a right-hand crowd on both sides: the side setting is then no difference, the
+    # (unrelated) density key never was one
+    assert "other conditions" not in capsys.readouterr().err
+    assert json.load(open(out))["meta"]["conditions_differ"] == []
+    with pytest.raises(SystemExit, match="no trial of B has"):          # B ran in right-hand traffic only
+        cmp.main(["--a", *a, "--b", *b, "--only", "traffic_side=left"])
     with pytest.raises(SystemExit, match="no field 'lane'"):
         cmp.main(["--a", *a, "--b", *b, "--only", "lane=1"])
     with pytest.raises(SystemExit, match="expected FIELD=VALUE"):
