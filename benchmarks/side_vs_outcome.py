@@ -7,9 +7,11 @@
 
 Each ``--run NAME FILE...`` is one controller's evaluations (``train/eval.py --out``), pooled. Per run: the median
 over trials with people of ``offset_to_traffic_side_m`` (each trial's median signed offset from the A* path
-while moving, positive toward the crowd's side: evaluation.path_offset_m), success per density bin, and the
-violations each side started (``violation_initiator``) per 100 trials. Across runs: Spearman's rank correlation
-of the offset with each outcome, and a two-sided permutation p-value.
+while moving, positive toward the crowd's side: evaluation.path_offset_m), the same median over the empty hallways
+(density 0), success per density bin, and the violations each side started (``violation_initiator``) per 100
+trials. Across runs: Spearman's rank correlation of the offset with each outcome and with the empty hallways'
+offset (a side kept with nobody there is a habit of the policy, not a reaction to people), and a two-sided
+permutation p-value.
 
 Runs on different cards or calls can be compared this way because each row is a whole run's rate, but a
 correlation across runs is not a cause: the runs differ in more than their side.
@@ -47,8 +49,12 @@ def run_row(paths) -> dict:
                    if t["density"] > 0 and t.get("offset_to_traffic_side_m") is not None]
     if not with_people:
         raise SystemExit(f"{paths[0]}: no trial with people records offset_to_traffic_side_m (an older eval file?)")
+    empty = [t["offset_to_traffic_side_m"] for t in trials
+             if t["density"] == 0 and t.get("offset_to_traffic_side_m") is not None]
     started = [t["violation_initiator"] for t in trials if t["violation"]]
     row = {"trials": len(trials), "offset_to_traffic_side_median_m": float(np.median(with_people)),
+           # the same median over the trials with nobody there: is the side a reaction to people or a habit?
+           "offset_to_traffic_side_empty_median_m": float(np.median(empty)) if empty else None,
            "person_started_per_100": 100.0 * started.count("person") / len(trials),
            "robot_started_per_100": 100.0 * started.count("robot") / len(trials), "sources": sources}
     for b in BINS:
@@ -141,6 +147,11 @@ def main(argv=None) -> dict:
         rho, p = (spearman([r["offset_to_traffic_side_median_m"] for r in have], [r[k] for r in have],
                            args.permutations) if len(have) >= 3 else (float("nan"), float("nan")))
         corr[k] = {"spearman_rho": rho, "p_permutation": p, "runs": len(have)}
+    have = [r for r in rows.values() if r["offset_to_traffic_side_empty_median_m"] is not None]
+    rho, p = (spearman([r["offset_to_traffic_side_empty_median_m"] for r in have],
+                       [r["offset_to_traffic_side_median_m"] for r in have], args.permutations)
+              if len(have) >= 3 else (float("nan"), float("nan")))
+    empty_corr = {"spearman_rho": rho, "p_permutation": p, "runs": len(have)}
     sides = training_sides(args.curves)
     for name, row in rows.items():
         if name in sides:
@@ -156,6 +167,8 @@ def main(argv=None) -> dict:
     print(f"\nSpearman's rho of the offset with, across {len(rows)} runs (two-sided permutation p):")
     for k, c in corr.items():
         print(f"  {k}: {c['spearman_rho']:+.2f} (p = {c['p_permutation']:.3g}; {c['runs']} runs)")
+    print(f"  the offset in the empty hallway (density 0): {empty_corr['spearman_rho']:+.2f} "
+          f"(p = {empty_corr['p_permutation']:.3g}; {empty_corr['runs']} runs)")
     if args.curves:
         logged = sorted(n for n, r in rows.items() if r.get("training_side_m"))
         print(f"\nThe training log's side at each iteration against the outcome, over the {len(logged)} runs that "
@@ -167,7 +180,8 @@ def main(argv=None) -> dict:
     report = {"benchmark": "side_vs_outcome",
               "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "command": shlex.join(["python", "benchmarks/side_vs_outcome.py", *(argv or sys.argv[1:])]),
-              "runs": rows, "correlation_with_offset": corr, "permutations": args.permutations}
+              "runs": rows, "correlation_with_offset": corr, "empty_hallway_offset_correlation": empty_corr,
+              "permutations": args.permutations}
     if args.curves:
         report["training_side_correlation_by_iteration"] = early
     if args.out:

@@ -167,19 +167,19 @@ def test_side_vs_outcome_spearman_against_scipy_docs_and_hand_counts(tmp_path):
     rho, p = sv.spearman([0.0, 0.1, 0.2, 0.3], [9, 7, 5, 1], permutations=20_000)
     assert rho == pytest.approx(-1.0) and p == pytest.approx(1 / 12, abs=0.01)
 
-    def write(name, offsets, outcomes):   # outcomes: (bin, success, violation_initiator or None)
+    def write(name, offsets, outcomes, empty):   # outcomes: (bin, success, violation_initiator or None)
         trials = [{"density": 1.0, "offset_to_traffic_side_m": o, "bin": b, "success": s,
                    "violation": who is not None, "violation_initiator": who}
                   for o, (b, s, who) in zip(offsets, outcomes)]
-        trials.append({"density": 0.0, "offset_to_traffic_side_m": 5.0, "bin": "<1.0", "success": True,
+        trials.append({"density": 0.0, "offset_to_traffic_side_m": empty, "bin": "<1.0", "success": True,
                        "violation": False, "violation_initiator": None})     # an empty hallway: not in the median
         path = tmp_path / f"{name}.json"
         path.write_text(json.dumps({"meta": {"method": name, "seed": 0}, "trials": trials}))
         return str(path)
 
-    a = write("a", [0.0, 0.1, -0.1], [("<1.0", False, "person"), ("<1.0", True, None), (">1.0", False, "robot")])
-    b = write("b", [0.3, 0.2, 0.4], [("<1.0", True, None), ("<1.0", True, None), (">1.0", False, "person")])
-    c = write("c", [0.5, 0.6, 0.7], [("<1.0", True, None), ("=1.0", True, None), (">1.0", True, None)])
+    a = write("a", [0.0, 0.1, -0.1], [("<1.0", False, "person"), ("<1.0", True, None), (">1.0", False, "robot")], 5.0)
+    b = write("b", [0.3, 0.2, 0.4], [("<1.0", True, None), ("<1.0", True, None), (">1.0", False, "person")], 6.0)
+    c = write("c", [0.5, 0.6, 0.7], [("<1.0", True, None), ("=1.0", True, None), (">1.0", True, None)], -1.0)
     rep = sv.main(["--run", "a", a, "--run", "b", b, "--run", "c", c, "--permutations", "2000",
                    "--out", str(tmp_path / "out.json")])
     ra = rep["runs"]["a"]
@@ -187,6 +187,9 @@ def test_side_vs_outcome_spearman_against_scipy_docs_and_hand_counts(tmp_path):
     assert ra["person_started_per_100"] == pytest.approx(25.0) and ra["robot_started_per_100"] == pytest.approx(25.0)
     assert ra["success_<1.0"] == pytest.approx(2 / 3) and ra["success_=1.0"] is None
     assert rep["correlation_with_offset"]["success_<1.0"]["spearman_rho"] == pytest.approx(0.8660254, abs=1e-6)
+    # the empty hallways' offsets 5 / 6 / -1 (ranks 2 3 1) against the crowd's 0.0 / 0.3 / 0.6 (1 2 3): rho = -0.5
+    assert ra["offset_to_traffic_side_empty_median_m"] == pytest.approx(5.0)
+    assert rep["empty_hallway_offset_correlation"]["spearman_rho"] == pytest.approx(-0.5)
     with pytest.raises(SystemExit):
         sv.main(["--run", "a", a, "--run", "b", b])       # two runs: no rank correlation
 
