@@ -19,7 +19,8 @@ correlation across runs is not a cause: the runs differ in more than their side.
 ``--curves FILE...`` (training curves, ``benchmarks/tb_curves.py --out``) adds, for each run of the same name
 there, the training log's ``Episode/offset_to_traffic_side_m`` at every iteration it kept, and the rank
 correlation at each iteration of that early side with the evaluated side and with success below 1.0: how soon a
-training run tells whether it will keep to the crowd's side (a run that will not can then be stopped early).
+training run tells whether it will keep to the crowd's side (and so whether a run that will not could be stopped
+early).
 """
 from __future__ import annotations
 
@@ -89,12 +90,19 @@ def early_side_correlations(rows: dict, permutations: int) -> dict:
         have = [r for r in with_log.values() if it in r["training_side_m"]]
         if len(have) < 3:
             continue
-        early = [r["training_side_m"][it] for r in have]
         out[it] = {"runs": len(have)}
         for k in EARLY_AGAINST:
-            rho, p = spearman(early, [r[k] for r in have], permutations)
-            out[it][k] = {"spearman_rho": rho, "p_permutation": p}
+            out[it][k] = rank_correlation(have, lambda r: r["training_side_m"][it], lambda r: r[k], permutations)
     return out
+
+
+def rank_correlation(rows, x, y, permutations: int) -> dict:
+    """Spearman's rho of x(row) with y(row) over the rows where both are known, with its permutation p (NaN with
+    fewer than 3 such rows)."""
+    have = [r for r in rows if x(r) is not None and y(r) is not None]
+    rho, p = (spearman([x(r) for r in have], [y(r) for r in have], permutations) if len(have) >= 3
+              else (float("nan"), float("nan")))
+    return {"spearman_rho": rho, "p_permutation": p, "runs": len(have)}
 
 
 def ranks(x) -> np.ndarray:
@@ -141,17 +149,13 @@ def main(argv=None) -> dict:
     if len(args.run) < 3:
         ap.error(f"{len(args.run)} runs given; a rank correlation needs at least 3")
     rows = {r[0]: run_row(r[1:]) for r in args.run}
-    corr = {}
-    for k in OUTCOMES:                      # over the runs that have the outcome (a bin can be empty)
-        have = [row for row in rows.values() if row[k] is not None]
-        rho, p = (spearman([r["offset_to_traffic_side_median_m"] for r in have], [r[k] for r in have],
-                           args.permutations) if len(have) >= 3 else (float("nan"), float("nan")))
-        corr[k] = {"spearman_rho": rho, "p_permutation": p, "runs": len(have)}
-    have = [r for r in rows.values() if r["offset_to_traffic_side_empty_median_m"] is not None]
-    rho, p = (spearman([r["offset_to_traffic_side_empty_median_m"] for r in have],
-                       [r["offset_to_traffic_side_median_m"] for r in have], args.permutations)
-              if len(have) >= 3 else (float("nan"), float("nan")))
-    empty_corr = {"spearman_rho": rho, "p_permutation": p, "runs": len(have)}
+    def side(r):
+        return r["offset_to_traffic_side_median_m"]
+
+    # over the runs that have the outcome (a bin can be empty)
+    corr = {k: rank_correlation(rows.values(), side, lambda r, k=k: r[k], args.permutations) for k in OUTCOMES}
+    empty_corr = rank_correlation(rows.values(), lambda r: r["offset_to_traffic_side_empty_median_m"], side,
+                                  args.permutations)
     sides = training_sides(args.curves)
     for name, row in rows.items():
         if name in sides:
