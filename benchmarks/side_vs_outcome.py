@@ -184,6 +184,8 @@ def main(argv=None) -> dict:
     report = {"benchmark": "side_vs_outcome",
               "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "command": shlex.join(["python", "benchmarks/side_vs_outcome.py", *(argv or sys.argv[1:])]),
+              # where the evaluations ran (each row's sources name theirs)
+              "cards": sorted({str(s.get("card")) for r in rows.values() for s in r["sources"]}),
               "runs": rows, "correlation_with_offset": corr, "empty_hallway_offset_correlation": empty_corr,
               "permutations": args.permutations}
     if args.curves:
