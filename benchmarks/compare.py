@@ -28,6 +28,22 @@ from warpcrowd import stats  # noqa: E402
 from warpcrowd.trained import CROWD_SECTIONS, DYNAMICS_SECTIONS, PROTOCOL_KEYS  # noqa: E402
 
 
+def load_eval(path: str) -> dict:
+    """One ``train/eval.py --out`` file, refused by name when it is not one (a ``compare.py`` report or a curves
+    file passed by a glob such as ``yield/*.json``, a truncated write, another tool's JSON)."""
+    try:
+        with open(path) as f:
+            d = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise SystemExit(f"error: {path}: not a readable eval JSON ({e})")
+    if not isinstance(d, dict) or not isinstance(d.get("meta"), dict) or not isinstance(d.get("trials"), list):
+        what = ("a compare.py report" if isinstance(d, dict) and "bins" in d and "a" in d
+                else "a curves file" if isinstance(d, dict) and "runs" in d else "not written by train/eval.py --out")
+        raise SystemExit(f"error: {path}: {what}; expected an eval JSON with 'meta' and 'trials' "
+                         "(train/eval.py --out)")
+    return d
+
+
 def policy_key(meta: dict, path: str) -> str:
     """What identifies a file's policy: its checkpoint's sha256 where it has one (the same weights under two file
     names are one policy), else its method (a baseline and its parameters)."""
@@ -124,7 +140,7 @@ def load(paths, metas_out: list | None = None):
     (file, meta) pairs for ``check_same_protocol``."""
     trials, names, keys, sources = [], set(), set(), []
     for p in paths:
-        d = json.load(open(p))
+        d = load_eval(p)
         trials += d["trials"]
         m = d["meta"]
         if metas_out is not None:

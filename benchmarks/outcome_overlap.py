@@ -17,10 +17,14 @@ import datetime
 import itertools
 import json
 import os
+import pathlib
 import shlex
 import sys
 
 import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from compare import load_eval  # noqa: E402  (one definition of an eval file for every tool)
 
 BINS = ("<1.0", "=1.0", ">1.0")
 
@@ -28,7 +32,7 @@ BINS = ("<1.0", "=1.0", ">1.0")
 def load(paths):
     names, rows, bins, key, sources = [], [], None, None, []
     for p in paths:
-        d = json.load(open(p))
+        d = load_eval(p)
         m = d["meta"]
         sources.append({"file": p, **{k: m.get(k) for k in ("method", "seed", "num_envs", "device", "card", "date",
                                                              "command")}})

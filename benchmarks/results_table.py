@@ -21,7 +21,6 @@ them, and the time someone is on a collision course with the robot (mean per tri
 the summed time on a course over their summed episode time).
 """
 import argparse
-import json
 import os
 import pathlib
 import re
@@ -29,7 +28,7 @@ import statistics
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from compare import policy_key  # noqa: E402  (one definition of "the same policy" for both tools)
+from compare import load_eval, policy_key  # noqa: E402  (one definition of "the same policy" and of an eval file)
 
 BINS = ("<1.0", "=1.0", ">1.0")
 
@@ -129,6 +128,7 @@ def violations_row(label: str, seeds: list[int], v: dict) -> str:
 
 
 def main_pool(paths, violations: bool = False):
+    loaded = {path: load_eval(path) for path in paths}     # every file checked before any row is printed
     groups: dict[str, list] = {}
     for path in paths:
         groups.setdefault(pool_key(path), []).append(path)
@@ -145,7 +145,7 @@ def main_pool(paths, violations: bool = False):
     for key, files in groups.items():
         trials, seeds, policies = [], [], set()
         for path in files:
-            d = json.load(open(path))
+            d = loaded[path]
             m = d["meta"]
             seeds.append(m.get("seed"))
             policies.add(policy_key(m, path))
@@ -173,7 +173,7 @@ def main(argv):
     print("| --- | --- | --- | --- |")
     print("| paper (360 trials, IsaacGym) | 96 % / 11.28 (2.32) / – | 90 % / 13.25 (5.37) / – | 73 % / 16.32 (6.94) / – |")
     for p in args.files:
-        d = json.load(open(p))
+        d = load_eval(p)
         m = d["meta"]
         label = f"{m.get('method', p)} ({m.get('num_trials', len(d['trials']))} trials, {m.get('device', '')})"
         print(row(label, d["summary"]["bins"]))

@@ -28,10 +28,14 @@ import argparse
 import datetime
 import json
 import os
+import pathlib
 import shlex
 import sys
 
 import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from compare import load_eval  # noqa: E402  (one definition of an eval file for every tool)
 
 BINS = ("<1.0", "=1.0", ">1.0")
 OUTCOMES = ("success_<1.0", "success_=1.0", "success_>1.0", "person_started_per_100", "robot_started_per_100")
@@ -42,7 +46,7 @@ EARLY_AGAINST = ("offset_to_traffic_side_median_m", "success_<1.0")
 def run_row(paths) -> dict:
     trials, sources = [], []
     for p in paths:
-        d = json.load(open(p))
+        d = load_eval(p)
         trials += d["trials"]
         m = d["meta"]
         sources.append({"file": p, **{k: m.get(k) for k in ("method", "seed", "card", "date")}})

@@ -408,3 +408,25 @@ def test_compare_cli_refuses_trials_in_other_hallways(tmp_path):
         cmp.main(["--a", *a, "--b", *b])
     same = [_eval_file(tmp_path / "c0.json", 0, [False] * 8, sha="cd" * 32)]
     assert cmp.main(["--a", *a, "--b", *same])["=1.0"]["a_only"] == 8
+
+
+def test_every_results_tool_refuses_a_file_that_is_not_an_eval_json(tmp_path):
+    """A glob such as ``yield/*.json`` also picks up compare.py's reports: compare, results_table, side_vs_outcome
+    and outcome_overlap name the file and what it is instead of failing on a missing key."""
+    cmp = _load("compare")
+    a = [_eval_file(tmp_path / "a0.json", 0, [True] * 8)]
+    b = [_eval_file(tmp_path / "b0.json", 0, [False] * 8, sha="cd" * 32)]
+    report = str(tmp_path / "compare_a_vs_b.json")
+    cmp.main(["--a", *a, "--b", *b, "--out", report])
+    truncated = tmp_path / "cut.json"
+    truncated.write_text('{"meta": {')
+    table, side, overlap = _load("results_table"), _load("side_vs_outcome"), _load("outcome_overlap")
+    runs = [lambda f: cmp.main(["--a", *a, "--b", f]),
+            lambda f: table.main(["--pool", a[0], f]),
+            lambda f: side.main(["--run", "x", f, "--run", "y", *a, "--run", "z", *b]),
+            lambda f: overlap.main([a[0], f])]
+    for run in runs:
+        with pytest.raises(SystemExit, match=r"compare_a_vs_b.json: a compare.py report; expected an eval JSON"):
+            run(report)
+        with pytest.raises(SystemExit, match=r"cut.json: not a readable eval JSON"):
+            run(str(truncated))
