@@ -69,7 +69,8 @@ def reset_worlds(
     hip_offset: float,
     clear_radius: float,
     standing_fraction: float,
-    inattentive_fraction: float,
+    inattentive_lo: float,                           # the episode's share of walkers who ignore the robot is drawn
+    inattentive_hi: float,                           # uniformly from [lo, hi] (crowd.inattentive_fraction_range)
     speed_mean: float,
     speed_std: float,
     speed_min: float,
@@ -103,6 +104,7 @@ def reset_worlds(
     ped_lateral: wp.array2d(dtype=float),
     ped_direction: wp.array2d(dtype=wp.int32),
     world_lane_side: wp.array(dtype=float),          # +1 right-hand traffic, -1 left-hand
+    world_inattentive_fraction: wp.array(dtype=float),  # the episode's chance that a walker ignores the robot
     spawn_clamped: wp.array(dtype=wp.int32),         # (1,) worlds that got fewer people than asked
     robot_contact_force: wp.array(dtype=wp.vec2),    # the drive's sensed contact force: cleared
 ):
@@ -130,6 +132,12 @@ def reset_worlds(
     if wp.randf(rng_side) < left_traffic_prob:
         lane_side = -1.0
     world_lane_side[w] = lane_side
+    # the share of inattentive walkers from a stream of its own too: a fixed share (lo == hi) draws nothing
+    inattentive_fraction = inattentive_lo
+    if inattentive_hi > inattentive_lo:
+        rng_att = wp.rand_init(seed + 15485863, world_rng_key(w, cnt, forced_rng_key[w]))
+        inattentive_fraction = inattentive_lo + (inattentive_hi - inattentive_lo) * wp.randf(rng_att)
+    world_inattentive_fraction[w] = inattentive_fraction
 
     # static geometry
     for b in range(box_pose.shape[1]):

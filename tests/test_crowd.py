@@ -107,3 +107,50 @@ def test_traffic_side_is_checked():
     with pytest.raises(ConfigError, match="crowd.traffic_side='centre' is unknown; allowed 'right', 'left', 'random'"):
         CrowdConfig(traffic_side="centre").validate()
     assert [CrowdConfig(traffic_side=s).left_traffic_prob for s in ("right", "left", "random")] == [0.0, 1.0, 0.5]
+
+
+def test_a_mixed_crowd_draws_each_episodes_inattentive_share_from_a_stream_of_its_own():
+    """``crowd.inattentive_fraction_range`` (low, high): each world's share (``World.world_inattentive_fraction``)
+    is drawn uniformly in that range, differs between worlds, and sets how many of its walkers ignore the robot;
+    everything else of the crowd (who stands, where everyone starts, their speeds, the density) is the same bit
+    for bit as with a fixed share, and no range leaves every episode at ``inattentive_fraction``."""
+    from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
+
+    lay = F.corridor_layout(4.0, 12.0)
+    n_worlds = 8
+    out = {}
+    for name, crowd in (("fixed", dict(inattentive_fraction=0.3)),
+                        ("mixed", dict(inattentive_fraction_range=(0.0, 1.0)))):
+        cfg = F.make_config(n_worlds, crowd=dict(max_pedestrians=40, density_ppm2=1.0, **crowd), seed=5)
+        ep = F.straight_episodes(1, start_xy=(0.0, 8.0), goal_xy=(1.0, 8.0))
+        world = F.make_world(cfg, [lay], ep, forced_layouts=[0] * n_worlds)
+        world.reset_all()
+        active = world.ped_active.numpy().astype(bool)
+        q, _ = F.body_arrays(world)
+        flags = world.ped_flags.numpy()
+        out[name] = dict(active=active, xy=q[world.ped_first_body.numpy()[active], :2],
+                         speed=world.ped_desired_speed.numpy()[active], density=world.world_density.numpy(),
+                         standing=(flags & FLAG_STANDING)[active], share=world.world_inattentive_fraction.numpy(),
+                         inattentive=[(flags[w][active[w]] & FLAG_INATTENTIVE != 0).mean() for w in range(n_worlds)])
+    fixed, mixed = out["fixed"], out["mixed"]
+    np.testing.assert_allclose(fixed["share"], 0.3, atol=1e-7)
+    assert np.all((mixed["share"] >= 0.0) & (mixed["share"] <= 1.0)) and np.ptp(mixed["share"]) > 0.4, mixed["share"]
+    for k in ("active", "xy", "speed", "density", "standing"):
+        np.testing.assert_array_equal(fixed[k], mixed[k], err_msg=k)
+    # 16+ walkers a world: the share of them who ignore the robot follows the drawn chance
+    assert np.corrcoef(mixed["share"], mixed["inattentive"])[0, 1] > 0.8, (mixed["share"], mixed["inattentive"])
+
+
+def test_inattentive_fraction_range_is_checked():
+    import pytest
+
+    from warpcrowd.config import ConfigError, CrowdConfig
+
+    with pytest.raises(ConfigError, match=r"crowd.inattentive_fraction_range\[1\]"):
+        CrowdConfig(inattentive_fraction_range=(0.5, 0.2)).validate()
+    with pytest.raises(ConfigError, match=r"crowd.inattentive_fraction_range\[0\]"):
+        CrowdConfig(inattentive_fraction_range=(-0.1, 0.2)).validate()
+    with pytest.raises(ConfigError, match="must be \\(low, high\\)"):
+        CrowdConfig(inattentive_fraction_range=0.3).validate()
+    assert CrowdConfig(inattentive_fraction_range=(0.1, 0.4)).inattentive_bounds == (0.1, 0.4)
+    assert CrowdConfig(inattentive_fraction=0.25).inattentive_bounds == (0.25, 0.25)

@@ -92,6 +92,7 @@ class SyntheticNavEnv(VecEnv):
             "waypoints": waypoints,
             "contact": self._rand(n, 6),
             "privileged": torch.cat([self.walls, self._rand(n, self.p - 2)], dim=1),
+            "attention": (self._rand(n, 8) < 0.2).float(),
             "aux_targets": self._aux_targets(self.depth),
         }
         if self.inplace:
@@ -184,6 +185,27 @@ def test_privileged_actor_reads_the_privileged_group():
         assert not torch.allclose(actor(obs), actor(other))   # the privileged input reaches the actions
     with pytest.raises(Exception, match="train.privileged_actor"):
         TrainConfig(privileged_actor="yes").validate()
+
+def test_critic_sees_attention_adds_the_group_to_the_critic_only():
+    """``train.critic_sees_attention``: the critic reads the ``attention`` group (its value moves with it), the
+    actor does not (the same actions whatever it holds); off, neither reads it."""
+    assert "attention" not in small_cfg()["obs_groups"]["critic"]
+    cfg = small_cfg(critic_sees_attention=True)
+    assert cfg["obs_groups"]["critic"] == ["depth", "state", "waypoints", "contact", "privileged", "attention"]
+    assert cfg["obs_groups"]["actor"] == ["depth", "state", "waypoints", "contact"]
+    runner = make_runner(env=SyntheticNavEnv(height=30, width=40, history=3, privileged_dim=20), cfg=cfg)
+    actor, critic = runner.alg.actor, runner.alg.critic
+    assert actor.obs_dim == 9 + 10 + 6 and critic.obs_dim == 9 + 10 + 6 + 20 + 8
+    obs = runner.env.get_observations()
+    other = obs.clone()
+    other["attention"] = 1.0 - other["attention"]
+    with torch.no_grad():
+        assert not torch.allclose(critic(obs), critic(other))
+        assert torch.equal(actor(obs), actor(other))
+    runner.learn(1)
+    with pytest.raises(Exception, match="train.critic_sees_attention"):
+        TrainConfig(critic_sees_attention=1).validate()
+
 
 def test_image_only_set_does_not_crash_normalizer():
     env = SyntheticNavEnv()

@@ -443,3 +443,32 @@ def test_a_trials_depth_noise_does_not_hang_on_the_batches_before_it():
         first[steps_before] = env.reset_trials(**trial)["depth"].clone()
     assert torch.equal(first[2], first[None]) and torch.equal(first[7], first[None])
     assert (first[None] == 0).float().mean() > 0.1     # the dropout is in the frame compared
+
+
+def test_attention_group_marks_the_privileged_people_who_ignore_the_robot():
+    """``attention`` (critic only, ``train.critic_sees_attention``) is 1 exactly where the privileged group's
+    person, in its order, is an inattentive walker: checked against the world's own flags and torso positions,
+    nearest first by a numpy sort, with empty slots (fewer than 8 people) read as 0."""
+    from kernels.crowd import FLAG_INATTENTIVE
+    from warpcrowd.task import NUM_NEAREST, WarpCrowdEnv
+
+    cfg = small_cfg(num_envs=3, peds=12, density=1.0)
+    cfg.crowd.inattentive_fraction = 0.5
+    e = WarpCrowdEnv(cfg)
+    obs = e.get_observations()
+    att, priv = obs["attention"].numpy(), obs["privileged"].numpy()
+    assert att.shape == (3, NUM_NEAREST) and set(np.unique(att)) <= {0.0, 1.0}
+    pxy, _, active = (t.numpy() for t in e.pedestrian_state())
+    pose = e.robot_pose()[0].numpy()
+    flags = e.world.ped_flags.numpy()
+    for w in range(3):
+        dist = np.where(active[w], np.linalg.norm(pxy[w] - pose[w, :2], axis=1), np.inf)
+        order = np.argsort(dist)[:NUM_NEAREST]
+        expected = np.array([float(np.isfinite(dist[i]) and flags[w, i] & FLAG_INATTENTIVE != 0) for i in order])
+        np.testing.assert_array_equal(att[w], expected)
+        # the same people as the privileged group: its ranges, nearest first, are these distances
+        rng = np.linalg.norm(priv[w, :4 * NUM_NEAREST].reshape(-1, 4)[:, :2], axis=1)
+        np.testing.assert_allclose(rng[np.isfinite(dist[order])], dist[order][np.isfinite(dist[order])], atol=1e-4)
+    assert att.sum() > 0 and (att == 0).sum() > 0                      # both kinds among these people
+    from warpcrowd.mirror import mirror_observations
+    assert torch.equal(mirror_observations(obs)["attention"], obs["attention"])

@@ -192,6 +192,10 @@ class CrowdConfig(_Validated):
     anisotropy: float = 0.3               # weight of interactions behind a pedestrian (lambda)
     standing_fraction: float = 0.2        # pedestrians standing/waiting (subway platform)
     inattentive_fraction: float = 0.2     # pedestrians that ignore the robot (phones, facing away)
+    # A crowd mixed across episodes: each episode draws its share of inattentive walkers uniformly from
+    # (low, high), from a random stream of its own (the layout, episode, density and every walker's other draws stay
+    # as with a fixed share); overrides inattentive_fraction. None: every episode has inattentive_fraction.
+    inattentive_fraction_range: tuple[float, float] | None = None
     bidirectional: bool = True            # two opposing streams along the hallway
     goal_reached_radius_m: float = 1.5    # walkers turn round this far before the end of their stream axis
     # Which half of their stream walkers keep to: "right" (right-hand traffic, Moussaid et al. 2009), "left"
@@ -221,10 +225,21 @@ class CrowdConfig(_Validated):
         _check("crowd.anisotropy", self.anisotropy, 0.0, 1.0)
         _check("crowd.standing_fraction", self.standing_fraction, 0.0, 1.0)
         _check("crowd.inattentive_fraction", self.inattentive_fraction, 0.0, 1.0)
+        if self.inattentive_fraction_range is not None:
+            _check_range_pair("crowd.inattentive_fraction_range", self.inattentive_fraction_range)
+            lo, hi = self.inattentive_fraction_range
+            _check("crowd.inattentive_fraction_range[0]", lo, 0.0, 1.0)
+            _check("crowd.inattentive_fraction_range[1]", hi, lo, 1.0)
         _check("crowd.goal_reached_radius_m", self.goal_reached_radius_m, 0.05, 5.0)
         _check("crowd.max_drive_force_N", self.max_drive_force_N, 0.0, 1e4, lo_open=True)
         _check_bool("crowd.bidirectional", self.bidirectional)
         _check_str("crowd.traffic_side", self.traffic_side, TRAFFIC_SIDES)
+
+    @property
+    def inattentive_bounds(self) -> tuple[float, float]:
+        """(low, high) of the per-episode draw of the inattentive share (low == high: no draw)."""
+        lo, hi = self.inattentive_fraction_range or (self.inattentive_fraction,) * 2
+        return float(lo), float(hi)
 
     @property
     def left_traffic_prob(self) -> float:
@@ -569,6 +584,10 @@ class TrainConfig(_Validated):
     # teacher trained at 1.0 p/m^2 alone never moved in an empty hallway (train/RESULTS.md, "Is sensing the limit
     # of the best recipe?").
     privileged_actor: bool = False
+    # An asymmetric critic that also knows which of the nearest people ignore the robot (the ``attention`` group):
+    # the hidden cause of most failures ("What limits the shipped policy"), given to the value function only, so
+    # it can price an encounter before its outcome. The actor, and so the deployed policy, never reads it.
+    critic_sees_attention: bool = False
     # Mirror symmetry (warpcrowd.mirror through rsl-rl's Symmetry extension; Mittal et al., ICRA 2024): every
     # mini-batch also holds its mirror image (the same transitions reflected: a crowd that keeps to the other
     # side), and / or a loss on the actor's disagreement with its own mirror image, weighted by mirror_loss_coef
@@ -593,6 +612,7 @@ class TrainConfig(_Validated):
         _check("train.save_interval", self.save_interval, 1, 10**6, integer=True)
         _check_bool("train.mixed_precision", self.mixed_precision)
         _check_bool("train.privileged_actor", self.privileged_actor)
+        _check_bool("train.critic_sees_attention", self.critic_sees_attention)
         _check_bool("train.mirror_augmentation", self.mirror_augmentation)
         _check("train.mirror_loss_coef", self.mirror_loss_coef, 0.0, 100.0)
         if not (isinstance(self.hidden_dims, (tuple, list)) and 1 <= len(self.hidden_dims) <= 8):

@@ -19,6 +19,7 @@ The maps follow the observation groups of ``warpcrowd.task`` (its module docstri
   waypoints   every y changes sign
   contact     the force direction's y changes sign
   privileged  every nearest person's y and lateral velocity change sign (empty slots, at FAR_PERSON_M, stay)
+  attention   stays (who ignores the robot does not change in a mirror)
   aux_targets wall left and wall right swap places
   actions     a0 (speed) stays; a1 (motion direction, a fraction of pi from the heading) and a2 (camera
               heading offset) change sign (a1 = +1 and -1 are both straight back)
@@ -85,6 +86,8 @@ def mirror_observations(obs: TensorDict) -> TensorDict:
             out[key] = torch.cat([people.reshape(*x.shape[:-1], -1), tail], -1)
         elif key == "aux_targets":
             out[key] = x[..., list(AUX_ORDER)].clone()
+        elif key == "attention":                      # who ignores the robot: the same people in the mirror
+            out[key] = x.clone()
         else:
             raise ValueError(f"observation group {key!r} has no mirror image defined (warpcrowd.mirror)")
     return TensorDict(out, batch_size=obs.batch_size, device=obs.device)

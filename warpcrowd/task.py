@@ -19,6 +19,8 @@ Observation groups (fresh tensors each step; rsl-rl keeps references):
                        contact / 4, impulse [N s] / 10, wall force ratio — what Bumpybot's torque-sensing
                        wheels measure
   privileged (N, 34)   critic only: 8 nearest people (robot-frame position and velocity), ratio, count
+  attention (N, 8)     critic only, with ``train.critic_sees_attention``: 1 where the privileged group's person
+                       (same order) ignores the robot (an inattentive walker), else 0 (also an empty slot)
   aux_targets (N, 3)   wall left, wall right, nearest human in view, normalised by their caps
 """
 
@@ -32,6 +34,7 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
+from kernels.crowd import FLAG_INATTENTIVE
 from rsl_rl.env import VecEnv
 from warpcrowd import rewards as reward_terms
 from warpcrowd.config import WarpCrowdConfig
@@ -432,9 +435,13 @@ class WarpCrowdEnv(VecEnv):
         if k < NUM_NEAREST:
             priv = torch.cat([priv, torch.zeros(N, 4 * (NUM_NEAREST - k), device=self.device)], 1)
         priv = torch.cat([priv, contact[:, :1], contact[:, 3:4]], 1)
+        inattentive = (wp.to_torch(w.ped_flags) & FLAG_INATTENTIVE) != 0
+        attention = torch.where(far[..., 0], False, inattentive.gather(1, ni)).float()
+        if k < NUM_NEAREST:
+            attention = torch.cat([attention, torch.zeros(N, NUM_NEAREST - k, device=self.device)], 1)
         return TensorDict({
             "depth": self.depth.history.clone(),
-            "state": state, "waypoints": waypoints, "contact": contact, "privileged": priv,
+            "state": state, "waypoints": waypoints, "contact": contact, "privileged": priv, "attention": attention,
             "aux_targets": self.labels.labels_norm_torch.clone(),
         }, batch_size=[N], device=self.device)
 

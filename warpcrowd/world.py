@@ -220,6 +220,8 @@ class CrowdWorld:
         self.world_layout, self.world_episode = z(N, wp.int32), z(N, wp.int32)
         self.world_density, self.world_num_peds = z(N, float), z(N, wp.int32)
         self.world_lane_side = wp.ones(N, dtype=float, device=dev)      # +1 right-hand traffic, -1 left (per episode)
+        # the episode's chance that a walker ignores the robot (crowd.inattentive_fraction[_range])
+        self.world_inattentive_fraction = wp.zeros(N, dtype=float, device=dev)
         self.reset_count = z(N, wp.int32)
         self.forced_layout = wp.full(N, -1, dtype=wp.int32, device=dev)
         self.forced_episode = wp.full(N, -1, dtype=wp.int32, device=dev)
@@ -335,7 +337,7 @@ class CrowdWorld:
             self.episode_start, self.episode_goal, self.num_episodes,
             self.robot_body, c.robot.height_m / 2, self.ped_first_body, self.ped_root_joint, self.box_shape,
             pc.hip_height_m, pc.hip_offset_m, c.robot.radius_m + 0.6,
-            c.crowd.standing_fraction, c.crowd.inattentive_fraction, c.crowd.desired_speed_mean_mps,
+            c.crowd.standing_fraction, *c.crowd.inattentive_bounds, c.crowd.desired_speed_mean_mps,
             c.crowd.desired_speed_std_mps, c.crowd.desired_speed_min_mps, c.crowd.desired_speed_max_mps,
             int(c.crowd.bidirectional), c.crowd.left_traffic_prob, int(c.physics.park_kinematic), self.perm_scratch,
         ], outputs=[
@@ -344,7 +346,8 @@ class CrowdWorld:
             self.model.shape_scale, self.model.shape_collision_radius,
             self.world_layout, self.world_episode, self.world_density, self.world_num_peds,
             self.box_pose, self.box_half, self.ped_active, self.ped_flags, self.ped_goal, self.ped_desired_speed,
-            self.ped_stream, self.ped_lateral, self.ped_direction, self.world_lane_side, self.spawn_clamped,
+            self.ped_stream, self.ped_lateral, self.ped_direction, self.world_lane_side,
+            self.world_inattentive_fraction, self.spawn_clamped,
             self.robot_contact_force_N,
         ])
         wp.copy(self.state_1.body_q, self.state_0.body_q)
