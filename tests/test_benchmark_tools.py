@@ -430,3 +430,31 @@ def test_every_results_tool_refuses_a_file_that_is_not_an_eval_json(tmp_path):
             run(report)
         with pytest.raises(SystemExit, match=r"cut.json: not a readable eval JSON"):
             run(str(truncated))
+
+
+def test_pool_pairs_sums_the_discordant_trials_as_compare_does_over_seeds(tmp_path):
+    """benchmarks/pool_pairs.py against compare.py itself: the reports of seed 0 and of seed 1, pooled, give the
+    counts, difference and McNemar p of one comparison over both seeds (the same sum, made by another path). A
+    report given twice, two reports against one reference, and a file that is not a report are refused."""
+    cmp, pp = _load("compare"), _load("pool_pairs")
+    a = [_eval_file(tmp_path / f"a{s}.json", s, [True] * 6 + [False, s == 0] + [True] * 4, sha="ab" * 32) for s in (0, 1)]
+    b = [_eval_file(tmp_path / f"b{s}.json", s, [True] * 3 + [False] * 3 + [s == 1, False] + [True, False, True, s == 1],
+                    sha="cd" * 32) for s in (0, 1)]
+    for s in (0, 1):
+        cmp.main(["--a", a[s], "--b", b[s], "--out", str(tmp_path / f"r{s}.json")])
+    both = cmp.main(["--a", *a, "--b", *b])["=1.0"]
+    pooled = pp.main([str(tmp_path / "r0.json"), str(tmp_path / "r1.json"), "--out", str(tmp_path / "p.json")])
+    for b_ in ("=1.0", "all"):
+        r = pooled[b_]
+        assert (r["n"], r["a_only"], r["b_only"]) == (both["n"], both["a_only"], both["b_only"]) == (24, 10, 1)
+        assert r["diff"] == pytest.approx(both["diff"]) and r["mcnemar_p"] == pytest.approx(both["mcnemar_p"])
+    assert pooled["=1.0"]["per_pair"] == pytest.approx([6 / 12, 3 / 12])      # by hand: 6 / 0 at seed 0, 4 / 1 at 1
+    assert json.load(open(tmp_path / "p.json"))["bins"]["all"]["a_only"] == 10
+    with pytest.raises(SystemExit, match="not independent"):
+        pp.main([str(tmp_path / "r0.json"), str(tmp_path / "r0.json")])
+    other = _eval_file(tmp_path / "c0.json", 0, [True] * 12, sha="ef" * 32)      # a second run against b's seed 0
+    cmp.main(["--a", other, "--b", b[0], "--out", str(tmp_path / "shared_b.json")])
+    with pytest.raises(SystemExit, match=r"both use .*b0.json"):
+        pp.main([str(tmp_path / "r0.json"), str(tmp_path / "shared_b.json")])
+    with pytest.raises(SystemExit, match="not a compare.py report"):
+        pp.main([a[0]])
