@@ -91,10 +91,12 @@ def _check_list(name: str, value: Any, what: str) -> None:
         raise ConfigError(f"{name} must be a list of {what}, got {_short(value)} ({type(value).__name__}){hint}")
 
 
-def _check_range_pair(name: str, value: Any) -> None:
-    """``value`` is a (low, high) pair: a list or tuple of two."""
+def _check_range_pair(name: str, value: Any, lo: float, hi: float) -> None:
+    """``value`` is a (low, high) pair, a list or tuple of two, with lo <= low <= high <= hi."""
     if not (isinstance(value, (tuple, list)) and len(value) == 2):
         raise ConfigError(f"{name}={_short(value)} must be (low, high), as JSON e.g. {name}=[0.5, 1.5]")
+    _check(f"{name}[0]", value[0], lo, hi)
+    _check(f"{name}[1]", value[1], value[0], hi)
 
 
 class _Validated:
@@ -208,10 +210,7 @@ class CrowdConfig(_Validated):
         _check("crowd.max_pedestrians", self.max_pedestrians, 0, 512, integer=True)
         _check("crowd.density_ppm2", self.density_ppm2, 0.0, 4.0)
         if self.density_range_ppm2 is not None:
-            _check_range_pair("crowd.density_range_ppm2", self.density_range_ppm2)
-            lo, hi = self.density_range_ppm2
-            _check("crowd.density_range_ppm2[0]", lo, 0.0, 4.0)
-            _check("crowd.density_range_ppm2[1]", hi, lo, 4.0)
+            _check_range_pair("crowd.density_range_ppm2", self.density_range_ppm2, 0.0, 4.0)
         _check("crowd.desired_speed_mean_mps", self.desired_speed_mean_mps, 0.0, 3.0)
         _check("crowd.desired_speed_std_mps", self.desired_speed_std_mps, 0.0, 1.0)
         _check("crowd.desired_speed_min_mps", self.desired_speed_min_mps, 0.0, 3.0)
@@ -226,10 +225,7 @@ class CrowdConfig(_Validated):
         _check("crowd.standing_fraction", self.standing_fraction, 0.0, 1.0)
         _check("crowd.inattentive_fraction", self.inattentive_fraction, 0.0, 1.0)
         if self.inattentive_fraction_range is not None:
-            _check_range_pair("crowd.inattentive_fraction_range", self.inattentive_fraction_range)
-            lo, hi = self.inattentive_fraction_range
-            _check("crowd.inattentive_fraction_range[0]", lo, 0.0, 1.0)
-            _check("crowd.inattentive_fraction_range[1]", hi, lo, 1.0)
+            _check_range_pair("crowd.inattentive_fraction_range", self.inattentive_fraction_range, 0.0, 1.0)
         _check("crowd.goal_reached_radius_m", self.goal_reached_radius_m, 0.05, 5.0)
         _check("crowd.max_drive_force_N", self.max_drive_force_N, 0.0, 1e4, lo_open=True)
         _check_bool("crowd.bidirectional", self.bidirectional)
@@ -523,10 +519,7 @@ class RandomizationConfig(_Validated):
 
     def validate(self):
         for name, (lo, hi) in self.SCALE_LIMITS.items():
-            r = getattr(self, name)
-            _check_range_pair(f"randomization.{name}", r)
-            _check(f"randomization.{name}[0]", r[0], lo, hi)
-            _check(f"randomization.{name}[1]", r[1], r[0], hi)
+            _check_range_pair(f"randomization.{name}", getattr(self, name), lo, hi)
         _check("randomization.action_latency_prob", self.action_latency_prob, 0.0, 1.0)
 
 
