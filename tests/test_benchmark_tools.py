@@ -458,3 +458,27 @@ def test_pool_pairs_sums_the_discordant_trials_as_compare_does_over_seeds(tmp_pa
         pp.main([str(tmp_path / "r0.json"), str(tmp_path / "shared_b.json")])
     with pytest.raises(SystemExit, match="not a compare.py report"):
         pp.main([a[0]])
+
+
+def test_critic_explained_variance_returns_against_hand_sums():
+    """benchmarks/critic_explained_variance.py: the return rsl-rl's PPO targets at lambda = 1, by hand for one
+    world over four steps (an episode end cuts it, a time-out bootstraps from the next value), and the explained
+    variance's two ends (V = R gives 1, V = mean(R) gives 0)."""
+    import torch
+
+    cev = _load("critic_explained_variance")
+    g = 0.5
+    r = torch.tensor([[1.0], [2.0], [4.0], [8.0]])
+    done = torch.tensor([[0.0], [1.0], [1.0], [0.0]])             # step 1 ends an episode, step 2 times out
+    time_out = torch.tensor([[0.0], [0.0], [1.0], [0.0]])
+    next_v = torch.tensor([[0.0], [0.0], [10.0], [0.0]])          # V(s_3) after the time-out, as rsl-rl takes it
+    last_v = torch.tensor([16.0])
+    R = cev.discounted_returns(r, done, time_out, next_v, last_v, g)
+    r3 = 8.0 + g * 16.0                                            # 16
+    r2 = 4.0 + g * 10.0                                            # the time-out's bootstrap, then cut: 9
+    r1 = 2.0                                                       # the episode ended here
+    r0 = 1.0 + g * r1                                              # 2
+    assert R[:, 0].tolist() == pytest.approx([r0, r1, r2, r3])
+    x = torch.tensor([1.0, 3.0, 2.0, 6.0])
+    assert cev.explained_variance(x, x) == pytest.approx(1.0)
+    assert cev.explained_variance(x, torch.full_like(x, float(x.mean()))) == pytest.approx(0.0)

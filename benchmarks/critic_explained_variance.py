@@ -1,0 +1,152 @@
+"""How well a trained critic predicts the return it was trained on, on fresh rollouts of its own actor.
+
+    python benchmarks/critic_explained_variance.py --checkpoint A/model_50.pt --checkpoint B/model_50.pt \
+        --num_envs 32 --steps 600 --out benchmarks/results/critic_explained_variance_cpu.json
+
+Each checkpoint's actor drives its training config's crowd and hallways (``warpcrowd.trained.checkpoint_cfg``:
+the same robot, crowd and rewards, with ``--num_envs`` worlds on ``--device``), sampling its actions as in training.
+Every step records the critic's value V(s_t), the reward and the episode ends. The return is what rsl-rl's PPO
+targets with lambda = 1: R_t = r_t + gamma (1 - done_t) R_{t+1}, where a time-out adds gamma V(s_{t+1}) to its
+reward as rsl-rl does, and the last step bootstraps from V(s_T). The first ``--steps - --tail`` steps are scored, so
+the bootstrap at the end weighs at most gamma^tail. Reported: the explained variance 1 - Var(R - V) / Var(R) over
+every (world, step) scored and the mean squared error.
+
+A critic that reads the ``attention`` group (``train.critic_sees_attention``) is scored twice on the same rollout:
+as it is, and with the group set to zero (every nearby person taken for one who gives way). The gap is what the
+critic takes from knowing who ignores the robot, measured on its own trajectories, with no second run involved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import shlex
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def cpu_name() -> str:
+    """The CPU's model name (/proc/cpuinfo on Linux), else what ``platform`` knows."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def explained_variance(returns, values) -> float:
+    """1 - Var(R - V) / Var(R) (1: the value predicts every return; 0: no better than their mean)."""
+    import torch
+
+    return float(1.0 - torch.var(returns - values) / torch.var(returns).clamp(min=1e-12))
+
+
+def discounted_returns(rewards, dones, time_outs, next_values, last_value, gamma: float):
+    """(T, N) returns R_t = r_t + gamma * V(s_{t+1}) * time_out_t + gamma * (1 - done_t) * R_{t+1}, R_T = V(s_T)."""
+    import torch
+
+    out = torch.empty_like(rewards)
+    ret = last_value
+    for t in range(rewards.shape[0] - 1, -1, -1):
+        r = rewards[t] + gamma * next_values[t] * time_outs[t]
+        ret = r + gamma * (1.0 - dones[t]) * ret
+        out[t] = ret
+    return out
+
+
+def score(path: str, args) -> dict:
+    import torch
+
+    from warpcrowd.checkpoint import WarpCrowdRunner
+    from warpcrowd.config import ConfigError
+    from warpcrowd.policy import make_runner_cfg
+    from warpcrowd.task import WarpCrowdEnv
+    from warpcrowd.trained import checkpoint_cfg
+
+    cfg = checkpoint_cfg(path)
+    if cfg is None:
+        raise ConfigError(f"--checkpoint {path!r} stores no warpcrowd config to roll it out in")
+    cfg.num_envs, cfg.device, cfg.seed = args.num_envs, args.device, args.seed
+    if args.max_pedestrians is not None:
+        cfg.crowd.max_pedestrians = args.max_pedestrians
+    cfg.validate()
+    torch.manual_seed(args.seed)
+    env = WarpCrowdEnv(cfg)
+    runner = WarpCrowdRunner(env, make_runner_cfg(cfg.train), log_dir=None, device=env.device)
+    runner.load(path)
+    actor, critic = runner.alg.actor.eval(), runner.alg.critic.eval()
+    reads_attention = "attention" in critic.obs_groups
+    gamma = float(cfg.train.gamma)
+    values, values_blind, rewards, dones, time_outs, next_values = [], [], [], [], [], []
+    obs = env.get_observations()
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        for _ in range(args.steps):
+            values.append(critic(obs).squeeze(-1))
+            if reads_attention:
+                blind = obs.clone()
+                blind["attention"] = torch.zeros_like(blind["attention"])
+                values_blind.append(critic(blind).squeeze(-1))
+            obs, rew, done, extras = env.step(actor(obs, stochastic_output=True))
+            rewards.append(rew.float())
+            dones.append(done.float())
+            to = extras["time_outs"].float()
+            time_outs.append(to)
+            next_values.append(critic(obs).squeeze(-1) * to)
+        last = critic(obs).squeeze(-1)
+    wall = time.perf_counter() - t0
+    st = lambda xs: torch.stack(xs)  # noqa: E731  (T, N)
+    R = discounted_returns(st(rewards), st(dones), st(time_outs), st(next_values), last, gamma)
+    k = args.steps - args.tail
+    R, V = R[:k].reshape(-1), st(values)[:k].reshape(-1)
+    out = {"checkpoint": path, "reads_attention": reads_attention, "gamma": gamma, "scored": int(R.numel()),
+           "episodes_ended": int(st(dones)[:k].sum()), "rollout_wall_s": round(wall, 1),
+           "return_mean": float(R.mean()), "return_std": float(R.std()),
+           "explained_variance": explained_variance(R, V), "mse": float(((R - V) ** 2).mean())}
+    if reads_attention:
+        Vb = st(values_blind)[:k].reshape(-1)
+        out["explained_variance_attention_zeroed"] = explained_variance(R, Vb)
+        out["mse_attention_zeroed"] = float(((R - Vb) ** 2).mean())
+    out["health"] = env.health_counters()
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", action="append", required=True, help="a model_N.pt (repeatable)")
+    ap.add_argument("--num_envs", type=int, default=32)
+    ap.add_argument("--steps", type=int, default=600, help="control steps rolled out per checkpoint")
+    ap.add_argument("--tail", type=int, default=300, help="last steps only bootstrapped into, not scored")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--max_pedestrians", type=int, default=None, help="override the training config's slots")
+    ap.add_argument("--out")
+    args = ap.parse_args(argv)
+    if not 0 < args.tail < args.steps:
+        raise SystemExit(f"error: --tail={args.tail} must lie in (0, --steps={args.steps})")
+    rows = [score(p, args) for p in args.checkpoint]
+    for r in rows:
+        extra = (f"; attention zeroed: {r['explained_variance_attention_zeroed']:.3f} "
+                 f"(mse {r['mse_attention_zeroed']:.2f})" if r["reads_attention"] else "")
+        print(f"{r['checkpoint']}: explained variance {r['explained_variance']:.3f} (mse {r['mse']:.2f}, "
+              f"return {r['return_mean']:.2f} +- {r['return_std']:.2f}, {r['scored']} steps scored, "
+              f"{r['episodes_ended']} episodes ended){extra}")
+    if args.out:
+        meta = {"benchmark": "critic_explained_variance",
+                "command": "python benchmarks/critic_explained_variance.py " + shlex.join(sys.argv[1:] if argv is None else argv),
+                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "machine": cpu_name() if args.device == "cpu" else args.device}
+        json.dump({"meta": meta, "runs": rows}, open(args.out, "w"), indent=1)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
