@@ -9,7 +9,8 @@ Every step records the critic's value V(s_t), the reward and the episode ends. T
 targets with lambda = 1: R_t = r_t + gamma (1 - done_t) R_{t+1}, where a time-out adds gamma V(s_{t+1}) to its
 reward as rsl-rl does, and the last step bootstraps from V(s_T). The first ``--steps - --tail`` steps are scored, so
 the bootstrap at the end weighs at most gamma^tail. Reported: the explained variance 1 - Var(R - V) / Var(R) over
-every (world, step) scored and the mean squared error.
+every (world, step) scored and the mean squared error, with a 95 % bootstrap interval over the worlds (each world's
+rollout is resampled whole, so the steps within it stay together).
 
 A critic that reads the ``attention`` group (``train.critic_sees_attention``) is scored twice on the same rollout:
 as it is, and with the group set to zero (every nearby person taken for one who gives way). The gap is what the
@@ -47,6 +48,24 @@ def explained_variance(returns, values) -> float:
     import torch
 
     return float(1.0 - torch.var(returns - values) / torch.var(returns).clamp(min=1e-12))
+
+
+def world_bootstrap_ci(returns, values, values_other=None, n_boot: int = 2000, seed: int = 0):
+    """95 % percentile intervals of the explained variance (and, given ``values_other``, of its difference from
+    the one with ``values_other``) over ``n_boot`` resamplings of the worlds: returns and values are (T, N)."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    n = returns.shape[1]
+    ev, diff = [], []
+    for _ in range(n_boot):
+        idx = torch.randint(0, n, (n,), generator=g)
+        r, v = returns[:, idx].reshape(-1), values[:, idx].reshape(-1)
+        ev.append(explained_variance(r, v))
+        if values_other is not None:
+            diff.append(ev[-1] - explained_variance(r, values_other[:, idx].reshape(-1)))
+    q = lambda xs: [float(x) for x in torch.quantile(torch.tensor(xs), torch.tensor([0.025, 0.975]))]  # noqa: E731
+    return q(ev), (q(diff) if diff else None)
 
 
 def discounted_returns(rewards, dones, time_outs, next_values, last_value, gamma: float):
@@ -106,14 +125,19 @@ def score(path: str, args) -> dict:
     st = lambda xs: torch.stack(xs)  # noqa: E731  (T, N)
     R = discounted_returns(st(rewards), st(dones), st(time_outs), st(next_values), last, gamma)
     k = args.steps - args.tail
-    R, V = R[:k].reshape(-1), st(values)[:k].reshape(-1)
+    R2, V2 = R[:k], st(values)[:k]
+    Vb2 = st(values_blind)[:k] if reads_attention else None
+    ci, ci_gap = world_bootstrap_ci(R2, V2, Vb2, seed=args.seed)
+    R, V = R2.reshape(-1), V2.reshape(-1)
     out = {"checkpoint": path, "reads_attention": reads_attention, "gamma": gamma, "scored": int(R.numel()),
            "episodes_ended": int(st(dones)[:k].sum()), "rollout_wall_s": round(wall, 1),
            "return_mean": float(R.mean()), "return_std": float(R.std()),
-           "explained_variance": explained_variance(R, V), "mse": float(((R - V) ** 2).mean())}
+           "explained_variance": explained_variance(R, V), "explained_variance_ci95_worlds": ci,
+           "mse": float(((R - V) ** 2).mean())}
     if reads_attention:
-        Vb = st(values_blind)[:k].reshape(-1)
+        Vb = Vb2.reshape(-1)
         out["explained_variance_attention_zeroed"] = explained_variance(R, Vb)
+        out["attention_gain_ci95_worlds"] = ci_gap          # EV as it is minus EV with the group zeroed
         out["mse_attention_zeroed"] = float(((R - Vb) ** 2).mean())
     out["health"] = env.health_counters()
     return out
@@ -135,8 +159,12 @@ def main(argv=None):
     rows = [score(p, args) for p in args.checkpoint]
     for r in rows:
         extra = (f"; attention zeroed: {r['explained_variance_attention_zeroed']:.3f} "
-                 f"(mse {r['mse_attention_zeroed']:.2f})" if r["reads_attention"] else "")
-        print(f"{r['checkpoint']}: explained variance {r['explained_variance']:.3f} (mse {r['mse']:.2f}, "
+                 f"(mse {r['mse_attention_zeroed']:.2f}; the gain's 95 % interval over worlds "
+                 f"[{r['attention_gain_ci95_worlds'][0]:.3f}, {r['attention_gain_ci95_worlds'][1]:.3f}])"
+                 if r["reads_attention"] else "")
+        lo, hi = r["explained_variance_ci95_worlds"]
+        print(f"{r['checkpoint']}: explained variance {r['explained_variance']:.3f} [{lo:.3f}, {hi:.3f}] "
+              f"(mse {r['mse']:.2f}, "
               f"return {r['return_mean']:.2f} +- {r['return_std']:.2f}, {r['scored']} steps scored, "
               f"{r['episodes_ended']} episodes ended){extra}")
     if args.out:

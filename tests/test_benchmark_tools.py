@@ -482,3 +482,19 @@ def test_critic_explained_variance_returns_against_hand_sums():
     x = torch.tensor([1.0, 3.0, 2.0, 6.0])
     assert cev.explained_variance(x, x) == pytest.approx(1.0)
     assert cev.explained_variance(x, torch.full_like(x, float(x.mean()))) == pytest.approx(0.0)
+
+
+def test_critic_explained_variance_world_bootstrap_brackets_the_estimate():
+    """The world bootstrap's interval holds the full-sample explained variance, and the gain over a worse value
+    (noise that predicts nothing) is positive throughout."""
+    import torch
+
+    cev = _load("critic_explained_variance")
+    g = torch.Generator().manual_seed(0)
+    R = torch.randn(50, 16, generator=g)
+    V = R + 0.5 * torch.randn(50, 16, generator=g)                 # explains about 0.8
+    worse = 0.5 * torch.randn(50, 16, generator=g)                 # explains nothing
+    ci, gap = cev.world_bootstrap_ci(R, V, worse, n_boot=300)
+    ev = cev.explained_variance(R.reshape(-1), V.reshape(-1))
+    assert ci[0] <= ev <= ci[1] and 0.6 < ev < 0.95, (ci, ev)
+    assert gap[0] > 0.5, gap
