@@ -23,24 +23,11 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import shlex
 import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-
-def cpu_name() -> str:
-    """The CPU's model name (/proc/cpuinfo on Linux), else what ``platform`` knows."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def explained_variance(returns, values) -> float:
@@ -104,7 +91,7 @@ def score(path: str, args) -> dict:
     actor, critic = runner.alg.actor.eval(), runner.alg.critic.eval()
     reads_attention = "attention" in critic.obs_groups
     gamma = float(cfg.train.gamma)
-    values, values_blind, rewards, dones, time_outs, next_values = [], [], [], [], [], []
+    values, values_blind, rewards, dones, time_outs = [], [], [], [], []
     obs = env.get_observations()
     t0 = time.perf_counter()
     with torch.no_grad():
@@ -117,20 +104,19 @@ def score(path: str, args) -> dict:
             obs, rew, done, extras = env.step(actor(obs, stochastic_output=True))
             rewards.append(rew.float())
             dones.append(done.float())
-            to = extras["time_outs"].float()
-            time_outs.append(to)
-            next_values.append(critic(obs).squeeze(-1) * to)
+            time_outs.append(extras["time_outs"].float())
         last = critic(obs).squeeze(-1)
     wall = time.perf_counter() - t0
-    st = lambda xs: torch.stack(xs)  # noqa: E731  (T, N)
-    R = discounted_returns(st(rewards), st(dones), st(time_outs), st(next_values), last, gamma)
+    values, rewards, dones, time_outs = (torch.stack(xs) for xs in (values, rewards, dones, time_outs))  # (T, N)
+    next_values = torch.cat([values[1:], last[None]]) * time_outs     # V(s_{t+1}), where a time-out needs it
+    R = discounted_returns(rewards, dones, time_outs, next_values, last, gamma)
     k = args.steps - args.tail
-    R2, V2 = R[:k], st(values)[:k]
-    Vb2 = st(values_blind)[:k] if reads_attention else None
+    R2, V2 = R[:k], values[:k]
+    Vb2 = torch.stack(values_blind)[:k] if reads_attention else None
     ci, ci_gap = world_bootstrap_ci(R2, V2, Vb2, seed=args.seed)
     R, V = R2.reshape(-1), V2.reshape(-1)
     out = {"checkpoint": path, "reads_attention": reads_attention, "gamma": gamma, "scored": int(R.numel()),
-           "episodes_ended": int(st(dones)[:k].sum()), "rollout_wall_s": round(wall, 1),
+           "episodes_ended": int(dones[:k].sum()), "rollout_wall_s": round(wall, 1),
            "return_mean": float(R.mean()), "return_std": float(R.std()),
            "explained_variance": explained_variance(R, V), "explained_variance_ci95_worlds": ci,
            "mse": float(((R - V) ** 2).mean())}
@@ -168,10 +154,14 @@ def main(argv=None):
               f"return {r['return_mean']:.2f} +- {r['return_std']:.2f}, {r['scored']} steps scored, "
               f"{r['episodes_ended']} episodes ended){extra}")
     if args.out:
-        meta = {"benchmark": "critic_explained_variance",
+        from warpcrowd.device import code_state, machine_info, numerics_info
+
+        commit, dirty = code_state()
+        card, driver = machine_info(args.device)
+        meta = {"benchmark": "critic_explained_variance", "card": card, "driver": driver, "git_commit": commit,
+                "git_dirty": dirty, **({"numerics": numerics_info()} if args.device == "cpu" else {}),
                 "command": "python benchmarks/critic_explained_variance.py " + shlex.join(sys.argv[1:] if argv is None else argv),
-                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                "machine": cpu_name() if args.device == "cpu" else args.device}
+                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
         json.dump({"meta": meta, "runs": rows}, open(args.out, "w"), indent=1)
     return rows
 

@@ -77,8 +77,11 @@ def main(argv=None):
         p = f"{r['mcnemar_p']:.3f}" if r["mcnemar_p"] >= 0.001 else "< 0.001"
         print(f"| {b} | {r['n']} | {100 * r['diff']:+.1f} ({each}) | {r['a_only']} / {r['b_only']} | {p} |")
     if args.out:
+        cards = sorted({src.get("card") or src.get("device") or "?" for r in reports
+                        for side in ("a", "b") for src in r.get("meta", {}).get(side, [])})
         meta = {"command": "python benchmarks/pool_pairs.py " + shlex.join(sys.argv[1:] if argv is None else argv),
-                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+                "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "cards": cards}   # where the pooled evaluations ran (each compare.py report names its inputs' cards)
         json.dump({"meta": meta, "reports": args.reports, "key": reports[0]["key"], "bins": res},
                   open(args.out, "w"), indent=1)
     return res
