@@ -9,7 +9,10 @@ alone won are summed over the reports, and the difference is (A only - B only) /
 on the sums: under "the change does nothing" every discordant trial of every pair is a fair coin, so the sums are
 Binomial(A only + B only, 1/2) whichever pair they came from. The test treats trials as the unit; two training
 runs are two draws of the training process, so a pooled p says how sure the trials make the difference for these
-runs, and the per-pair rows say whether the runs agree. No bootstrap interval: the reports keep counts, not
+runs, and the per-pair rows say whether the runs agree. The last column takes the pairs as the unit instead: the
+exact sign-flip p of the mean per-pair difference (warpcrowd.stats.sign_flip_p), which counts the training draw's
+own spread and cannot go below 2 / 2^pairs (0.125 for four pairs): a recipe change is settled for the recipe, not
+only for these runs, where both are small. No bootstrap interval: the reports keep counts, not
 trials. The pairs must share no side: two runs each against the same reference count the reference's trials
 twice and are not independent, so reports that share an A or a B file are refused, as are reports on different
 keys or bins.
@@ -22,7 +25,7 @@ import shlex
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
-from warpcrowd.stats import mcnemar_exact_p  # noqa: E402
+from warpcrowd.stats import mcnemar_exact_p, sign_flip_p  # noqa: E402
 
 
 def load_report(path: str) -> dict:
@@ -38,8 +41,8 @@ def load_report(path: str) -> dict:
 
 
 def pool(reports: list[dict]) -> dict:
-    """Per bin and "all": summed n, a_only, b_only, the pooled difference and its exact McNemar p, and each
-    report's own difference (``per_pair``)."""
+    """Per bin and "all": summed n, a_only, b_only, the pooled difference and its exact McNemar p, each report's own
+    difference (``per_pair``), their mean and its sign-flip p over pairs (``pairs_mean``, ``pairs_sign_flip_p``)."""
     bins = list(reports[0]["bins"])
     for r in reports[1:]:
         if r["key"] != reports[0]["key"] or list(r["bins"]) != bins:
@@ -49,8 +52,10 @@ def pool(reports: list[dict]) -> dict:
     for b in bins + ["all"]:
         rows = [[x for k, x in r["bins"].items() if b in ("all", k)] for r in reports]
         n, ao, bo = (sum(x[f] for row in rows for x in row) for f in ("n", "a_only", "b_only"))
+        per_pair = [sum(x["a_only"] - x["b_only"] for x in row) / sum(x["n"] for x in row) for row in rows]
         out[b] = {"n": n, "a_only": ao, "b_only": bo, "diff": (ao - bo) / n, "mcnemar_p": mcnemar_exact_p(ao, bo),
-                  "per_pair": [sum(x["a_only"] - x["b_only"] for x in row) / sum(x["n"] for x in row) for row in rows]}
+                  "per_pair": per_pair, "pairs_mean": sum(per_pair) / len(per_pair),
+                  "pairs_sign_flip_p": sign_flip_p(per_pair)}
     return out
 
 
@@ -70,12 +75,13 @@ def main(argv=None):
             seen.update({f: path for f in r[side]})
     res = pool(reports)
     print(f"{len(reports)} pairs pooled; {reports[0]['key']}, A - B\n")
-    print("| bin | trials | A - B (each pair) | won by A only / B only | McNemar p |")
-    print("| --- | --- | --- | --- | --- |")
+    print("| bin | trials | A - B (each pair) | won by A only / B only | McNemar p (trials) | sign-flip p (pairs) |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for b, r in res.items():
         each = " / ".join(f"{100 * d:+.1f}" for d in r["per_pair"])
         p = f"{r['mcnemar_p']:.3f}" if r["mcnemar_p"] >= 0.001 else "< 0.001"
-        print(f"| {b} | {r['n']} | {100 * r['diff']:+.1f} ({each}) | {r['a_only']} / {r['b_only']} | {p} |")
+        print(f"| {b} | {r['n']} | {100 * r['diff']:+.1f} ({each}) | {r['a_only']} / {r['b_only']} | {p} "
+              f"| {r['pairs_sign_flip_p']:.3f} |")
     if args.out:
         cards = sorted({src.get("card") or src.get("device") or "?" for r in reports
                         for side in ("a", "b") for src in r.get("meta", {}).get(side, [])})

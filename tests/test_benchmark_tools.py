@@ -449,6 +449,8 @@ def test_pool_pairs_sums_the_discordant_trials_as_compare_does_over_seeds(tmp_pa
         assert (r["n"], r["a_only"], r["b_only"]) == (both["n"], both["a_only"], both["b_only"]) == (24, 10, 1)
         assert r["diff"] == pytest.approx(both["diff"]) and r["mcnemar_p"] == pytest.approx(both["mcnemar_p"])
     assert pooled["=1.0"]["per_pair"] == pytest.approx([6 / 12, 3 / 12])      # by hand: 6 / 0 at seed 0, 4 / 1 at 1
+    # over pairs: the patterns +-0.5 +-0.25 sum to 0.75, 0.25, -0.25, -0.75; two reach |0.75| -> p = 2 / 4
+    assert pooled["=1.0"]["pairs_mean"] == pytest.approx(0.375) and pooled["=1.0"]["pairs_sign_flip_p"] == 0.5
     assert json.load(open(tmp_path / "p.json"))["bins"]["all"]["a_only"] == 10
     with pytest.raises(SystemExit, match="not independent"):
         pp.main([str(tmp_path / "r0.json"), str(tmp_path / "r0.json")])

@@ -17,6 +17,28 @@ def test_mcnemar_exact_matches_hand_binomial():
         stats.mcnemar_exact_p(-1, 3)
 
 
+def test_mcnemar_exact_holds_past_a_thousand_discordant_trials():
+    # 900 : 1100 (n = 2000, past the float 2.0 ** n range): the normal approximation with continuity correction,
+    # 2 * Phi(-(|a - b| - 1) / sqrt(n)), is within 2 % of the exact tail at this n
+    z = (1100 - 900 - 1) / math.sqrt(2000)
+    normal = math.erfc(z / math.sqrt(2.0))
+    assert stats.mcnemar_exact_p(900, 1100) == pytest.approx(normal, rel=0.02)
+    assert stats.mcnemar_exact_p(1000, 1000) == 1.0
+    assert stats.mcnemar_exact_p(0, 3000) == 0.0      # 2 / 2^3000 is below the smallest float
+
+
+def test_sign_flip_p_counts_sign_patterns_by_hand():
+    # +1, +2, +3: only the two patterns of one sign reach |sum| = 6 -> 2 / 8
+    assert stats.sign_flip_p([1.0, 2.0, 3.0]) == pytest.approx(0.25)
+    # +3, +1, +1: |sum| >= 5 for +++ and --- only; |sum| >= 3 adds the four patterns that flip one of the 1s
+    assert stats.sign_flip_p([3.0, 1.0, 1.0]) == pytest.approx(0.25)
+    assert stats.sign_flip_p([3.0, 1.0, -1.0]) == pytest.approx(6 / 8)
+    assert stats.sign_flip_p([0.014, -0.011]) == 1.0          # a tie of signs: every pattern is as far
+    assert stats.sign_flip_p([0.5] * 4) == pytest.approx(2 / 16)  # the floor of four pairs
+    with pytest.raises(ValueError, match="1 to 16"):
+        stats.sign_flip_p([])
+
+
 def test_bootstrap_interval_of_a_constant_difference_is_that_difference():
     a, b = np.ones(50), np.zeros(50)
     assert stats.paired_bootstrap_ci(a, b) == (1.0, 1.0)

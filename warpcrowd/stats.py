@@ -34,8 +34,25 @@ def mcnemar_exact_p(a_only: int, b_only: int) -> float:
     if n == 0:
         return 1.0
     k = min(a_only, b_only)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
+    # integer numerator over integer 2^n: Python divides big integers exactly rounded, where the float 2.0 ** n
+    # overflows past n = 1023 discordant trials (pooled comparisons reach that)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n
     return min(1.0, 2.0 * tail)
+
+
+def sign_flip_p(diffs: list[float]) -> float:
+    """Two-sided exact sign-flip (randomization) p of a mean difference over independent pairs: under "the change
+    does nothing", each pair's difference is as likely negative as positive, so all 2^k sign patterns are equally
+    likely; p is the share whose |mean| is at least the observed one. With k pairs it cannot go below 2 / 2^k
+    (0.125 for four pairs). Exact enumeration, as scipy.stats.permutation_test would do for k this small; scipy is
+    not a dependency for one loop of at most 2^16 patterns."""
+    k = len(diffs)
+    if not 1 <= k <= 16:
+        raise ValueError(f"sign_flip_p takes 1 to 16 pair differences, got {k}")
+    observed = abs(sum(diffs)) - 1e-12 * max(1.0, sum(abs(d) for d in diffs))   # ties count as at least as far
+    hits = sum(abs(sum(d if (mask >> i) & 1 else -d for i, d in enumerate(diffs))) >= observed
+               for mask in range(2 ** k))
+    return hits / 2 ** k
 
 
 def pair_trials(trials_a: list[dict], trials_b: list[dict]) -> list[tuple[dict, dict]]:
