@@ -740,6 +740,8 @@ def test_hit_person_is_the_crowd_class_of_whoever_took_the_force():
         assert r["violation_sector"] == ("front" if b <= 45 else "side" if b <= 135 else "rear")
     assert sum(ev.summarize(recs)["violation_sector"].values()) == len(hit)
     assert [ev.person_class(f) for f in (0, 1, 2, 3)] == ["attentive", "standing", "inattentive", "standing"]
+    # every walker of this crowd ignores the robot, so each trial's head count is its count of inattentive walkers
+    assert all(r["num_inattentive"] == r["num_pedestrians"] > 0 and r["num_standing"] == 0 for r in recs)
     # the follower's command never exceeds its 0.8 m/s, so neither does its part toward anyone; a command after
     # the last sighting exists exactly when there was a sighting
     speed = make_baseline("follow", env).cruise
@@ -749,6 +751,28 @@ def test_hit_person_is_the_crowd_class_of_whoever_took_the_force():
         if r["cmd_toward_after_seen_mps"] is not None:
             assert abs(r["cmd_toward_after_seen_mps"]) <= speed + 1e-4
     assert all(r["cmd_toward_at_violation_mps"] is None for r in recs if not r["violation"])
+
+
+def test_each_trial_counts_its_crowd_classes_as_the_reset_drew_them():
+    """num_standing / num_inattentive per trial, against crowds whose classes are known by construction: everyone
+    standing (and inattentive too: standing is checked first, as person_class does), everyone an attentive
+    walker, and everyone standing and nobody inattentive."""
+    from warpcrowd.task import WarpCrowdEnv
+
+    for standing, inattentive, expect in ((1.0, 1.0, "standing"), (0.0, 0.0, "attentive"), (1.0, 0.0, "standing")):
+        cfg = WarpCrowdConfig(num_envs=2, device="cpu")
+        cfg.crowd.max_pedestrians, cfg.scene.num_layouts, cfg.scene.layout_seed = 8, 4, 1
+        cfg.crowd.standing_fraction, cfg.crowd.inattentive_fraction = standing, inattentive
+        cfg.task.episode_length_s = 1.0
+        cfg.validate()
+        env = WarpCrowdEnv(cfg, render_depth=False)
+        specs = [s for s in ev.trial_grid(18, 0, len(env.layouts), env.episodes.episodes_per_layout)
+                 if s.density_ppm2 >= 1.0][:2]
+        recs = ev.evaluate(env, make_baseline("freeze", env), specs, progress=False)["trials"]
+        for r in recs:
+            n = r["num_pedestrians"]
+            assert n > 0
+            assert (r["num_standing"], r["num_inattentive"]) == {"standing": (n, 0), "attentive": (0, 0)}[expect], r
 
 
 def test_contact_approach_names_who_closed_the_gap():

@@ -19,7 +19,8 @@ Trials run in waves of ``env.num_envs`` worlds (:func:`evaluate`); a world's dat
 first episode end (the env auto-resets finished worlds; what follows is ignored). All metrics are
 accumulated on the device in torch; the host sees one small copy per wave.
 
-Metrics (precise definitions, units: docs/metrics.md) per trial: success, reached_goal, time_to_goal_s,
+Metrics (precise definitions, units: docs/metrics.md) per trial: num_standing and num_inattentive (the people of each
+crowd class the reset drew, :func:`person_class`'s order), success, reached_goal, time_to_goal_s,
 peak_force_N, p95_force_N, contacts, contact, time_in_contact_s, impulse_Ns, region_force_ratio,
 max_simultaneous_contacts, freezing_rate, path_length_m, path_length_ratio, min_distance_m,
 intrusion_time_s, collision_course_time_s, jerk_rms_mps3, failure_cause, failure_part, hit_part_last_seen_s,
@@ -653,6 +654,7 @@ class _EvalContext:
         rows = self.geom_path.rows().clone()
         active = wp.to_torch(w.ped_active).bool().clone()
         num_peds = _as_numpy(wp.to_torch(w.world_num_peds)).copy()
+        crowd_classes = self._crowd_classes(active)
         lane_side = _as_numpy(wp.to_torch(w.world_lane_side)).copy()
         q0 = wp.to_torch(w.state_0.body_q).clone()
         f32 = dict(device=dev, dtype=torch.float32)
@@ -762,15 +764,24 @@ class _EvalContext:
             acc_maxsim=acc_maxsim, acc_region=acc_region, acc_min=acc_min, acc_intr=acc_intr, acc_course=acc_course,
             acc_freeze=acc_freeze, acc_shield=acc_shield, violated=violated, blowup=blowup, reached=reached,
             viol_step=viol_step, viol_ped=viol_ped, viol_region=viol_region, viol_flags=viol_flags, cap_hist=cap_hist).items()}
-        recs = [self._record(spec, i, host, num_peds[i], lane_side[i]) for i, spec in enumerate(wave)]
+        recs = [self._record(spec, i, host, num_peds[i], lane_side[i], {k: int(v[i]) for k, v in crowd_classes.items()})
+                for i, spec in enumerate(wave)]
         example = None
         if ex_slot is not None:
             example = self._example(wave[ex_slot], ex_slot, host, _as_numpy(ex_ped), _as_numpy(active[ex_slot]),
                                     recs[ex_slot])
         return recs, example
 
+    def _crowd_classes(self, active: torch.Tensor) -> dict:
+        """Per world, how many of the trial's people are of each crowd class (person_class: standing first, then
+        inattentive, else attentive), as the reset drew them: ``num_standing``, ``num_inattentive``."""
+        flags = wp.to_torch(self.env.world.ped_flags)
+        standing = active & ((flags & FLAG_STANDING) != 0)
+        inattentive = active & ~standing & ((flags & FLAG_INATTENTIVE) != 0)
+        return {"num_standing": _as_numpy(standing.sum(dim=1)), "num_inattentive": _as_numpy(inattentive.sum(dim=1))}
+
     # ---------------------------------------------------------------- host-side per-trial metrics
-    def _record(self, spec: TrialSpec, i: int, h: dict, num_peds: int, lane_side: float) -> dict:
+    def _record(self, spec: TrialSpec, i: int, h: dict, num_peds: int, lane_side: float, classes: dict) -> dict:
         env, dt = self.env, self.dt
         e = int(h["end_step"][i])
         xy = h["pose_h"][: e + 1, i, :2].astype(np.float64)
@@ -797,6 +808,7 @@ class _EvalContext:
             "seed": int(self.cfg.seed), "layout": spec.layout, "layout_name": env.layouts[spec.layout].name,
             "episode": spec.episode, "rng_key": spec.rng_key,
             "num_pedestrians": int(num_peds), "density_effective_ppm2": float(num_peds) / free_area,
+            **classes,
             "traffic_side": "right" if lane_side > 0 else "left",
             "success": success, "reached_goal": reached,
             "time_to_goal_s": e * dt if reached else None,
