@@ -472,3 +472,43 @@ def test_attention_group_marks_the_privileged_people_who_ignore_the_robot():
     assert att.sum() > 0 and (att == 0).sum() > 0                      # both kinds among these people
     from warpcrowd.mirror import mirror_observations
     assert torch.equal(mirror_observations(obs)["attention"], obs["attention"])
+
+
+def test_training_log_reports_the_share_of_walkers_who_ignore_the_robot():
+    """Episode/inattentive_share: over the finished episodes, the share of their people who walk without reacting
+    to the robot, in crowds where it is known by construction (everyone, nobody, and nobody because everyone stands:
+    standing is counted first, as evaluation.person_class does); and the task's crowd_class_counts add up."""
+    from warpcrowd.task import WarpCrowdEnv
+
+    for standing, inattentive, expected in ((0.0, 1.0, 1.0), (0.0, 0.0, 0.0), (1.0, 1.0, 0.0)):
+        cfg = small_cfg(num_envs=2, peds=6, density=1.0)
+        cfg.crowd.standing_fraction, cfg.crowd.inattentive_fraction = standing, inattentive
+        cfg.task.episode_length_s = 1.0                    # 10 control steps: every world times out standing still
+        env = WarpCrowdEnv(cfg, render_depth=False)
+        counts = env.crowd_class_counts()
+        assert bool((counts["num_people"] > 0).all())
+        assert bool((counts["num_standing"] + counts["num_inattentive"] <= counts["num_people"]).all())
+        for _ in range(12):
+            _, _, dones, _ = env.step(torch.zeros(2, 3))
+            if dones.any():
+                break
+        else:
+            raise AssertionError("no episode finished")
+        assert float(env._log_cnt["inattentive_share"]) >= 1
+        share = float(env._log_sum["inattentive_share"] / env._log_cnt["inattentive_share"])
+        assert share == pytest.approx(expected), (standing, inattentive, share)
+    # a mixed crowd: the share logged is the finished episodes' own, read before the reset redraws it
+    cfg = small_cfg(num_envs=4, peds=12, density=1.0)
+    cfg.crowd.standing_fraction, cfg.crowd.inattentive_fraction_range = 0.0, (0.0, 1.0)
+    cfg.task.episode_length_s = 1.0
+    env = WarpCrowdEnv(cfg, render_depth=False)
+    for _ in range(12):
+        before = {k: v.clone() for k, v in env.crowd_class_counts().items()}
+        _, _, dones, _ = env.step(torch.zeros(4, 3))
+        if dones.any():
+            break
+    d = dones.bool() & (before["num_people"] > 0)
+    own = (before["num_inattentive"].float() / before["num_people"].float())[d].mean()
+    after = env.crowd_class_counts()
+    assert not torch.equal(after["num_inattentive"][d], before["num_inattentive"][d])   # the reset redrew them
+    assert float(env._log_sum["inattentive_share"] / env._log_cnt["inattentive_share"]) == pytest.approx(float(own))

@@ -654,7 +654,7 @@ class _EvalContext:
         rows = self.geom_path.rows().clone()
         active = wp.to_torch(w.ped_active).bool().clone()
         num_peds = _as_numpy(wp.to_torch(w.world_num_peds)).copy()
-        crowd_classes = self._crowd_classes(active)
+        crowd_classes = {k: _as_numpy(v) for k, v in env.crowd_class_counts().items() if k != "num_people"}
         lane_side = _as_numpy(wp.to_torch(w.world_lane_side)).copy()
         q0 = wp.to_torch(w.state_0.body_q).clone()
         f32 = dict(device=dev, dtype=torch.float32)
@@ -771,14 +771,6 @@ class _EvalContext:
             example = self._example(wave[ex_slot], ex_slot, host, _as_numpy(ex_ped), _as_numpy(active[ex_slot]),
                                     recs[ex_slot])
         return recs, example
-
-    def _crowd_classes(self, active: torch.Tensor) -> dict:
-        """Per world, how many of the trial's people are of each crowd class (person_class: standing first, then
-        inattentive, else attentive), as the reset drew them: ``num_standing``, ``num_inattentive``."""
-        flags = wp.to_torch(self.env.world.ped_flags)
-        standing = active & ((flags & FLAG_STANDING) != 0)
-        inattentive = active & ~standing & ((flags & FLAG_INATTENTIVE) != 0)
-        return {"num_standing": _as_numpy(standing.sum(dim=1)), "num_inattentive": _as_numpy(inattentive.sum(dim=1))}
 
     # ---------------------------------------------------------------- host-side per-trial metrics
     def _record(self, spec: TrialSpec, i: int, h: dict, num_peds: int, lane_side: float, classes: dict) -> dict:

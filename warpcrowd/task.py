@@ -35,7 +35,7 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
-from kernels.crowd import FLAG_INATTENTIVE
+from kernels.crowd import FLAG_INATTENTIVE, FLAG_STANDING
 from rsl_rl.env import VecEnv
 from warpcrowd import rewards as reward_terms
 from warpcrowd.config import WarpCrowdConfig
@@ -50,7 +50,7 @@ NUM_NEAREST = 8
 FAR_PERSON_M = 10.0          # "privileged" slots with no person (fewer than NUM_NEAREST): at (x, y) = (10, 10) m
 LOG_KEYS = ("success", "violation", "goal_reached", "timeout", "peak_force_N", "time_to_goal_s",
             "time_in_contact_s", "impulse_Ns", "density_ppm2", "density_effective_ppm2", "episode_return",
-            "offset_to_traffic_side_m")
+            "offset_to_traffic_side_m", "inattentive_share")
 # "moving" for the side-of-path log: the steps evaluation's path_offset_m counts (BLIND_MOTION_MIN_SPEED_MPS)
 OFFSET_MIN_SPEED_MPS = reward_terms.BLIND_SAFE_SPEED_MPS
 
@@ -167,6 +167,17 @@ class WarpCrowdEnv(VecEnv):
         bq, bqd = self._tq()
         fb = self._ped_first_body_idx
         return bq[fb][..., :2], bqd[fb][..., :2], wp.to_torch(self.world.ped_active).bool()
+
+    def crowd_class_counts(self) -> dict:
+        """Per world (N,), how many of the episode's people the reset drew of each crowd class, in
+        ``evaluation.person_class``'s order (standing first, then inattentive, else attentive): ``num_standing``,
+        ``num_inattentive`` (walkers who ignore the robot) and ``num_people``."""
+        flags = wp.to_torch(self.world.ped_flags)
+        active = wp.to_torch(self.world.ped_active).bool()
+        standing = active & ((flags & FLAG_STANDING) != 0)
+        inattentive = active & ~standing & ((flags & FLAG_INATTENTIVE) != 0)
+        return {"num_standing": standing.sum(dim=1), "num_inattentive": inattentive.sum(dim=1),
+                "num_people": active.sum(dim=1)}
 
     # ------------------------------------------------------------------ resets
     def _reset_worlds(self, mask_i32: torch.Tensor):
@@ -342,6 +353,13 @@ class WarpCrowdEnv(VecEnv):
         for k, v in vals.items():       # where, not v * d: 0 * NaN is NaN (a blown-up world's values)
             self._log_sum[k] += torch.where(done, v, torch.zeros_like(v)).sum()
             self._log_cnt[k] += d.sum()
+        # Episode/inattentive_share: of the people of the finished episodes with any, the share of walkers who
+        # ignore the robot (crowd.inattentive_fraction, or each episode's draw from inattentive_fraction_range)
+        classes = self.crowd_class_counts()
+        peopled = done & (classes["num_people"] > 0)
+        share = classes["num_inattentive"].float() / classes["num_people"].clamp(min=1).float()
+        self._log_sum["inattentive_share"] += torch.where(peopled, share, torch.zeros_like(share)).sum()
+        self._log_cnt["inattentive_share"] += peopled.float().sum()
         # Episode/offset_to_traffic_side_m: the mean over an episode's moving steps (the evaluation reports the
         # median), over the finished episodes that moved at all
         dm = d * (self.ep["moving_steps"] > 0).float()
