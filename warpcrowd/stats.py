@@ -9,10 +9,13 @@ the trials where the two methods disagree carry information. For each bin this r
 - a 95 % paired-bootstrap interval of the difference (trials resampled in pairs, within the bin);
 - the exact McNemar test: under "A and B succeed equally often", the trials won by A alone among the
   discordant ones are Binomial(n_discordant, 1/2); the two-sided p-value is exact (no chi-square
-  approximation: the discordant counts here are tens, not thousands).
+  approximation: the discordant counts of one comparison are tens to hundreds; pooled ones pass a thousand).
 
-Hand-written (a binomial tail and a bootstrap over a few hundred pairs) rather than pulling in scipy for two
-functions; tests/test_stats.py checks both against values computed by hand.
+Across training runs (benchmarks/pool_pairs.py) the pairs, not the trials, are the unit: ``sign_flip_p`` is the
+exact sign-flip test of the mean per-pair difference.
+
+Hand-written (a binomial tail, a bootstrap over a few hundred pairs, and 2^k sign patterns) rather than pulling in
+scipy for three functions; tests/test_stats.py checks them against values computed by hand.
 """
 
 from __future__ import annotations
