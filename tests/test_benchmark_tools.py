@@ -500,3 +500,55 @@ def test_critic_explained_variance_world_bootstrap_brackets_the_estimate():
     ev = cev.explained_variance(R.reshape(-1), V.reshape(-1))
     assert ci[0] <= ev <= ci[1] and 0.6 < ev < 0.95, (ci, ev)
     assert gap[0] > 0.5, gap
+
+
+def test_inattentive_dose_splits_each_level_at_its_median_and_permutes_within_levels():
+    """benchmarks/inattentive_dose.py on constructed trials: the per-level median split by hand, a level whose count
+    does not vary left out of the pooled split, success that falls with the count (p at the permutation floor) and
+    success unrelated to it by construction (score 0, p = 1)."""
+    dz = _load("inattentive_dose")
+    t = lambda d, c, s: {"density": d, "num_inattentive": c, "success": s}  # noqa: E731
+    falls = ([t(0.0, 0, True)] * 4
+             + [t(0.6, c, c <= 1) for c in (0, 1, 1, 2, 3, 3)]        # median 1.5: 3/3 below, 0/3 above
+             + [t(1.2, c, c <= 4) for c in (3, 4, 4, 5, 6, 7, 5, 4)])  # median 4.5: 4/4, 0/4
+    r = dz.dose(falls, permutations=2000)
+    lv = {x["density"]: x for x in r["levels"]}
+    assert (lv[0.6]["count_median"], lv[0.6]["n_low"], lv[0.6]["success_low"], lv[0.6]["n_high"],
+            lv[0.6]["success_high"]) == (1.5, 3, 3, 3, 0)
+    assert (lv[1.2]["count_median"], lv[1.2]["success_low"], lv[1.2]["success_high"]) == (4.5, 4, 0)
+    assert not lv[0.0]["varies"] and r["pooled"] == {"n_low": 7, "success_low": 7, "n_high": 7, "success_high": 0}
+    # score: sum of (count - level mean) over the successes; 0.6: mean 5/3, successes 0,1,1 -> -3; 1.2: mean 4.75,
+    # successes 3,4,4,4 -> -4: -7 by hand; of the C(6,3) x C(8,4) = 1,400 splits two are as far (this one and the
+    # one with the largest counts succeeding, +3 + 4), so p is about 2 / 1,400
+    assert r["score"] == pytest.approx(-7.0)
+    assert 0.0005 < r["p_permutation"] < 0.01
+    unrelated = [t(1.0, c, s) for c, s in ((0, True), (0, False), (4, True), (4, False), (2, True), (2, False))]
+    u = dz.dose(unrelated, permutations=500)
+    assert u["score"] == pytest.approx(0.0) and u["p_permutation"] == 1.0
+
+
+def test_inattentive_dose_recounts_an_old_file_from_its_trials_and_refuses_another_crowd(tmp_path):
+    """Files made before the records kept the crowd classes are recounted by resetting a CPU env to their trials:
+    on a real evaluation (4 worlds) the recount with another number of worlds (3) gives every trial's recorded
+    num_standing / num_inattentive, and a record whose head count was changed is refused."""
+    from warpcrowd import evaluation as ev
+    from warpcrowd.baselines import make_baseline
+    from warpcrowd.config import WarpCrowdConfig
+    from warpcrowd.task import WarpCrowdEnv
+
+    dz = _load("inattentive_dose")
+    cfg = WarpCrowdConfig(num_envs=4, device="cpu", seed=3)
+    cfg.crowd.max_pedestrians, cfg.scene.num_layouts, cfg.scene.layout_seed = 12, 4, 1
+    cfg.task.episode_length_s = 1.0
+    cfg.validate()
+    env = WarpCrowdEnv(cfg, render_depth=False)
+    specs = [s for s in ev.trial_grid(27, 3, len(env.layouts), env.episodes.episodes_per_layout) if s.density_ppm2 > 0]
+    recs = ev.evaluate(env, make_baseline("freeze", env), specs[:7], progress=False)["trials"]
+    old = [{k: v for k, v in r.items() if k not in ("num_standing", "num_inattentive")} for r in recs]
+    again = dz.recount({"config": cfg.to_dict()}, old, num_envs=3)
+    assert [(a["num_standing"], a["num_inattentive"]) for a in again] == \
+        [(r["num_standing"], r["num_inattentive"]) for r in recs]
+    assert sum(r["num_inattentive"] for r in recs) > 0
+    old[2] = {**old[2], "num_pedestrians": old[2]["num_pedestrians"] + 1}
+    with pytest.raises(SystemExit, match="not the same crowd"):
+        dz.recount({"config": cfg.to_dict()}, old, num_envs=3)
