@@ -9,7 +9,9 @@ and each person is an inattentive walker by an independent draw (``crowd.inatten
 its association with the outcome at a fixed density is theirs, not the density's. Per level: the trials, the
 median count, and success at or below it and above it; over the levels where the count varies the same, summed,
 with a stratified permutation p of the score statistic sum over trials of (count - its level's mean) x success,
-the success flags shuffled within each level (two-sided, 10,000 draws, seeded). ``--field num_standing`` reads people standing
+the success flags shuffled within each level (two-sided, 10,000 draws, seeded), and the within-level
+least-squares slope of success on the count (score / sum of squared centred counts): what one more such person
+in the trial costs at a fixed density. ``--field num_standing`` reads people standing
 instead (standing people keep their place and are in view: a control), ``num_pedestrians`` the head count itself.
 
 Files made before the records kept the counts (2026-12-25) are recounted: a trial's crowd is drawn by the reset
@@ -87,6 +89,9 @@ def dose(trials: list[dict], field: str = "num_inattentive", permutations: int =
         success.append(s)
         strata.append(len(ts))
     score = float(sum((c * s).sum() for c, s in zip(centred, success)))
+    # the within-level least-squares slope of success on the count: what one more such person costs at a fixed density
+    spread = float(sum((c * c).sum() for c in centred))
+    slope = score / spread if spread > 0 else None
     rng = np.random.default_rng(seed)
     as_far = 0
     for _ in range(permutations):
@@ -94,7 +99,7 @@ def dose(trials: list[dict], field: str = "num_inattentive", permutations: int =
         as_far += abs(perm) >= abs(score) - 1e-9
     # levels where the count does not vary (the empty hallway) tell nothing and add nothing to the score
     tot = {k: sum(r[k] for r in rows if r["varies"]) for k in ("n_low", "success_low", "n_high", "success_high")}
-    return {"field": field, "levels": rows, "pooled": tot, "score": score,
+    return {"field": field, "levels": rows, "pooled": tot, "score": score, "slope_per_person": slope,
             "p_permutation": (as_far + 1) / (permutations + 1), "permutations": permutations}
 
 
@@ -138,8 +143,9 @@ def main(argv=None):
     p = res["pooled"]
     print(f"| the levels where it varies | {p['n_low'] + p['n_high']} | | {_rate(p['success_low'], p['n_low'])} "
           f"| {_rate(p['success_high'], p['n_high'])} |")
-    print(f"\nstratified permutation p (score {res['score']:+.1f}, {res['permutations']} draws): "
-          f"{res['p_permutation']:.4g}")
+    slope = "–" if res["slope_per_person"] is None else f"{100 * res['slope_per_person']:+.1f} points"
+    print(f"\nsuccess per person more at a fixed density (within-level slope): {slope}; stratified permutation p "
+          f"(score {res['score']:+.1f}, {res['permutations']} draws): {res['p_permutation']:.4g}")
     if args.out:
         meta = {"command": "python benchmarks/inattentive_dose.py " + shlex.join(sys.argv[1:] if argv is None else argv),
                 "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

@@ -522,6 +522,8 @@ def test_inattentive_dose_splits_each_level_at_its_median_and_permutes_within_le
     # one with the largest counts succeeding, +3 + 4), so p is about 2 / 1,400
     assert r["score"] == pytest.approx(-7.0)
     assert 0.0005 < r["p_permutation"] < 0.01
+    # slope: -7 over the squared centred counts, 66 / 9 at 0.6 and 11.5 at 1.2
+    assert r["slope_per_person"] == pytest.approx(-7.0 / (66 / 9 + 11.5))
     unrelated = [t(1.0, c, s) for c, s in ((0, True), (0, False), (4, True), (4, False), (2, True), (2, False))]
     u = dz.dose(unrelated, permutations=500)
     assert u["score"] == pytest.approx(0.0) and u["p_permutation"] == 1.0
