@@ -14,6 +14,11 @@ least-squares slope of success on the count (score / sum of squared centred coun
 in the trial costs at a fixed density. ``--field num_standing`` reads people standing
 instead (standing people keep their place and are in view: a control), ``num_pedestrians`` the head count itself.
 
+``--vs FILES`` compares two methods on the same trials (the same trial seeds): the difference of their slopes,
+sum over trials of (count - its level's mean) x (success A - success B) over the summed squared centred counts,
+with a paired permutation p (each trial's two outcomes swapped or not, at random): does one method pay less per
+such person than the other, beyond what the shared trials give both.
+
 Files made before the records kept the counts (2026-12-25) are recounted: a trial's crowd is drawn by the reset
 alone, from the trial seed and the trial's ``rng_key`` (kernels/resets.py ``world_rng_key``), so a CPU env built
 from the file's config and reset to the file's trials draws the same crowd. The recount is checked against each
@@ -34,6 +39,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from compare import load_eval, policy_key  # noqa: E402  (one definition of an eval file and of "the same policy")
+from warpcrowd.stats import pair_trials  # noqa: E402  (one definition of "the same trial")
 
 FIELDS = ("num_inattentive", "num_standing", "num_pedestrians")
 RECOUNT_WORLDS = 45
@@ -103,8 +109,56 @@ def dose(trials: list[dict], field: str = "num_inattentive", permutations: int =
             "p_permutation": (as_far + 1) / (permutations + 1), "permutations": permutations}
 
 
+def slope_difference(trials_a: list[dict], trials_b: list[dict], field: str = "num_inattentive",
+                     permutations: int = 10000, seed: int = 0) -> dict:
+    """A's within-level slope minus B's on the same trials, and its paired permutation p (module docstring)."""
+    pairs = pair_trials(trials_a, trials_b)
+    levels: dict[float, list] = {}
+    for a, b in pairs:
+        if a[field] != b[field]:
+            raise SystemExit(f"error: trial {a['trial']} (seed {a['seed']}) has {field} {a[field]} in A and "
+                             f"{b[field]} in B: not the same crowd")
+        levels.setdefault(float(a["density"]), []).append((a[field], float(bool(a["success"])) - float(bool(b["success"]))))
+    centred, delta = [], []
+    for rows in levels.values():
+        c = np.array([r[0] for r in rows], float)
+        centred.append(c - c.mean())
+        delta.append(np.array([r[1] for r in rows]))
+    c, d = np.concatenate(centred), np.concatenate(delta)
+    spread = float((c * c).sum())
+    if spread == 0:
+        raise SystemExit(f"error: {field} does not vary within any density level: no slope to compare")
+    stat = float((c * d).sum())
+    rng = np.random.default_rng(seed)
+    flips = rng.choice((-1.0, 1.0), size=(permutations, len(d)))
+    as_far = int((np.abs(flips @ (c * d)) >= abs(stat) - 1e-9).sum())
+    return {"field": field, "trials": len(pairs), "slope_difference": stat / spread,
+            "p_permutation": (as_far + 1) / (permutations + 1), "permutations": permutations}
+
+
 def _rate(k: int, n: int) -> str:
     return f"{k}/{n} ({100 * k / n:.0f} %)" if n else "–"
+
+
+def load_side(paths: list[str], field: str):
+    """One method's files: their trials (recounted where the records lack ``field``), seeds and sources."""
+    trials, policies, seeds, recounted, sources = [], set(), [], [], []
+    for path in paths:
+        d = load_eval(path)
+        m = d["meta"]
+        policies.add(policy_key(m, path))
+        seeds.append(m.get("seed"))
+        ts = d["trials"]
+        if field != "num_pedestrians" and any(field not in t for t in ts):
+            ts = recount(m, ts)
+            recounted.append(path)
+        trials += ts
+        sources.append({"file": path, **{k: m.get(k) for k in ("method", "seed", "card", "device", "date")}})
+    if len(policies) != 1:
+        raise SystemExit(f"error: the files {paths} hold different policies {sorted(policies)}: one policy a side")
+    if len(set(seeds)) != len(seeds):
+        raise SystemExit(f"error: trial seed repeated (seeds {seeds}): one file per trial seed")
+    return trials, seeds, recounted, sources
 
 
 def main(argv=None):
@@ -112,26 +166,13 @@ def main(argv=None):
     ap.add_argument("files", nargs="+", help="eval JSONs of one policy (train/eval.py --out), distinct trial seeds")
     ap.add_argument("--field", default="num_inattentive", choices=FIELDS, help="the per-trial count to read")
     ap.add_argument("--permutations", type=int, default=10000, help="permutation draws (>= 100)")
+    ap.add_argument("--vs", nargs="+", metavar="FILE", help="another method's eval JSONs at the same trial seeds: "
+                    "the difference of the slopes, paired permutation p")
     ap.add_argument("--out", help="write the numbers as JSON here")
     args = ap.parse_args(argv)
     if args.permutations < 100:
         raise SystemExit(f"error: --permutations must be >= 100, got {args.permutations}")
-    trials, policies, seeds, recounted, sources = [], set(), [], [], []
-    for path in args.files:
-        d = load_eval(path)
-        m = d["meta"]
-        policies.add(policy_key(m, path))
-        seeds.append(m.get("seed"))
-        ts = d["trials"]
-        if args.field != "num_pedestrians" and any(args.field not in t for t in ts):
-            ts = recount(m, ts)
-            recounted.append(path)
-        trials += ts
-        sources.append({"file": path, **{k: m.get(k) for k in ("method", "seed", "card", "device", "date")}})
-    if len(policies) != 1:
-        raise SystemExit(f"error: the files hold different policies {sorted(policies)}: one policy at a time")
-    if len(set(seeds)) != len(seeds):
-        raise SystemExit(f"error: trial seed repeated (seeds {seeds}): one file per trial seed")
+    trials, seeds, recounted, sources = load_side(args.files, args.field)
     res = dose(trials, args.field, args.permutations)
     print(f"{sources[0]['method']}, trial seeds {sorted(seeds)}: success by {args.field} at each density level "
           f"(median split){'; recounted: ' + ', '.join(recounted) if recounted else ''}\n")
@@ -146,6 +187,16 @@ def main(argv=None):
     slope = "–" if res["slope_per_person"] is None else f"{100 * res['slope_per_person']:+.1f} points"
     print(f"\nsuccess per person more at a fixed density (within-level slope): {slope}; stratified permutation p "
           f"(score {res['score']:+.1f}, {res['permutations']} draws): {res['p_permutation']:.4g}")
+    if args.vs:
+        trials_b, _, recounted_b, sources_b = load_side(args.vs, args.field)
+        recounted += recounted_b
+        res_b = dose(trials_b, args.field, args.permutations)
+        res["vs"] = {"sources": sources_b, "slope_per_person": res_b["slope_per_person"],
+                     **slope_difference(trials, trials_b, args.field, args.permutations)}
+        v = res["vs"]
+        print(f"against {sources_b[0]['method']} ({v['trials']} paired trials): its slope "
+              f"{100 * res_b['slope_per_person']:+.1f} points; A - B {100 * v['slope_difference']:+.1f} points per "
+              f"person, paired permutation p {v['p_permutation']:.4g}")
     if args.out:
         meta = {"command": "python benchmarks/inattentive_dose.py " + shlex.join(sys.argv[1:] if argv is None else argv),
                 "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

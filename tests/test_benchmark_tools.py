@@ -529,6 +529,29 @@ def test_inattentive_dose_splits_each_level_at_its_median_and_permutes_within_le
     assert u["score"] == pytest.approx(0.0) and u["p_permutation"] == 1.0
 
 
+def test_inattentive_dose_slope_difference_on_paired_trials():
+    """--vs: A's within-level slope minus B's on the same trials. B succeeds everywhere (slope 0), A only where the
+    count is at most 1: the difference is A's own slope by hand, and p is small; A against itself gives 0 and p = 1;
+    a trial whose count differs between the files is refused."""
+    dz = _load("inattentive_dose")
+
+    def trial(i, c, s):
+        return {"seed": 0, "trial": i, "density": 0.6, "bin": "<1.0", "layout": 0, "episode": i, "rng_key": i,
+                "num_inattentive": c, "success": s}
+    counts = [0, 1, 1, 2, 3, 3] * 4
+    a = [trial(i, c, c <= 1) for i, c in enumerate(counts)]
+    b = [trial(i, c, True) for i, c in enumerate(counts)]
+    r = dz.slope_difference(a, b, permutations=2000)
+    # per block of six: successes 0, 1, 1 -> centred sum -3; squared centred counts 66 / 9 (mean 5/3)
+    assert r["slope_difference"] == pytest.approx(-3.0 / (66 / 9))
+    assert r["slope_difference"] == pytest.approx(dz.dose(a)["slope_per_person"])
+    assert r["trials"] == 24 and r["p_permutation"] < 0.01
+    same = dz.slope_difference(a, a, permutations=200)
+    assert same["slope_difference"] == 0.0 and same["p_permutation"] == 1.0
+    with pytest.raises(SystemExit, match="not the same crowd"):
+        dz.slope_difference(a, [{**t, "num_inattentive": t["num_inattentive"] + (t["trial"] == 3)} for t in b])
+
+
 def test_inattentive_dose_recounts_an_old_file_from_its_trials_and_refuses_another_crowd(tmp_path):
     """Files made before the records kept the crowd classes are recounted by resetting a CPU env to their trials:
     on a real evaluation (4 worlds) the recount with another number of worlds (3) gives every trial's recorded
