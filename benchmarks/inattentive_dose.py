@@ -1,7 +1,7 @@
 """Success against how many people in a trial ignore the robot, at a fixed density.
 
     python benchmarks/inattentive_dose.py benchmarks/results/eval/h100_queue_attention_next/yield/h200_5m_look_tied_seed?.json \
-        --out benchmarks/results/inattentive_dose_look_tied.json
+        --out /tmp/dose.json
 
 At one of the protocol's density levels a trial's head count is nearly fixed (the hallways' areas differ a little),
 and each person is an inattentive walker by an independent draw (``crowd.inattentive_fraction`` 0.2, among the
@@ -23,6 +23,9 @@ Files made before the records kept the counts (2026-12-25) are recounted: a tria
 alone, from the trial seed and the trial's ``rng_key`` (kernels/resets.py ``world_rng_key``), so a CPU env built
 from the file's config and reset to the file's trials draws the same crowd. The recount is checked against each
 record's ``num_pedestrians`` and ``traffic_side`` and refused where one differs.
+
+The permutations are drawn with numpy rather than scipy.stats.permutation_test: scipy is not a dependency, and a
+stratified shuffle of 0/1 flags is a few lines.
 """
 from __future__ import annotations
 
