@@ -280,6 +280,26 @@ def test_init_from_adds_a_rear_camera_without_changing_the_policy(tmp_path):
         make_runner(warpcrowd_cfg=WarpCrowdConfig(num_envs=4, device="cpu")).init_from(str(tmp_path / "rear.pt"))
 
 
+def test_desired_kl_sets_how_far_one_iteration_moves_the_policy():
+    """``train.desired_kl`` reaches rsl-rl's adaptive schedule: the learning rate is divided by 1.5 after each
+    mini-batch whose KL from the rollout policy exceeds 2x the target and multiplied by 1.5 below half of it. One
+    iteration of 2 epochs x 2 mini-batches: the first mini-batch has KL 0 (the policy has not moved: no change), the
+    other three move the rate one way or the other depending only on the target."""
+    lr0 = TrainConfig().learning_rate
+    rates = {}
+    for kl in (1e-9, 0.9):
+        runner = make_runner(cfg=small_cfg(desired_kl=kl))
+        assert runner.alg.desired_kl == kl
+        runner.learn(1)
+        rates[kl] = runner.alg.learning_rate
+    assert rates[1e-9] == pytest.approx(lr0 / 1.5 ** 3)
+    assert rates[0.9] == pytest.approx(lr0 * 1.5 ** 3)
+    assert small_cfg()["algorithm"]["desired_kl"] == 0.01   # the default, as every committed run had
+    for bad in (0.0, -0.01, 2.0, float("nan"), "0.01"):
+        with pytest.raises(Exception, match="train.desired_kl"):
+            TrainConfig(desired_kl=bad).validate()
+
+
 def test_mixed_precision_update_runs():
     runner = make_runner(cfg=small_cfg(mixed_precision=True))
     runner.learn(1)

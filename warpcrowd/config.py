@@ -566,6 +566,11 @@ class TrainConfig(_Validated):
     num_learning_epochs: int = 5
     num_mini_batches: int = 4
     entropy_coef: float = 0.005
+    # PPO's adaptive step size (rsl-rl's "adaptive" schedule): after every mini-batch the learning rate is divided
+    # by 1.5 when the mean KL divergence from the rollout's policy exceeds 2x this, and multiplied by 1.5 below half
+    # of it (bounded to [1e-5, 1e-2]). So it caps how far one iteration moves the policy; at the paper's 5M steps
+    # on 4,096 worlds a run has only ~51 iterations (train/RESULTS.md, "PPO's step size").
+    desired_kl: float = 0.01
     aux_loss_coef: float = 1.0
     gamma: float = 0.99
     lam: float = 0.95
@@ -599,6 +604,7 @@ class TrainConfig(_Validated):
         _check("train.num_learning_epochs", self.num_learning_epochs, 1, 100, integer=True)
         _check("train.num_mini_batches", self.num_mini_batches, 1, 4096, integer=True)
         _check("train.entropy_coef", self.entropy_coef, 0.0, 1.0)
+        _check("train.desired_kl", self.desired_kl, 0.0, 1.0, lo_open=True)
         _check("train.aux_loss_coef", self.aux_loss_coef, 0.0, 100.0)
         _check("train.gamma", self.gamma, 0.0, 1.0)
         _check("train.lam", self.lam, 0.0, 1.0)

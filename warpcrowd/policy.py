@@ -496,7 +496,7 @@ def make_runner_cfg(
             "optimizer": "adam",
             "use_clipped_value_loss": True,
             "schedule": "adaptive",
-            "desired_kl": 0.01,
+            "desired_kl": train_cfg.desired_kl,
             "normalize_advantage_per_mini_batch": False,
             "use_mixed_precision": bool(train_cfg.mixed_precision),
             "share_cnn_encoders": False,  # shared encoders get two Adam steps per update in 5.5.1
