@@ -207,6 +207,27 @@ def test_critic_sees_attention_adds_the_group_to_the_critic_only():
         TrainConfig(critic_sees_attention=1).validate()
 
 
+def test_actor_sees_attention_adds_the_group_to_both_and_needs_the_privileged_actor():
+    """``train.actor_sees_attention``: the privileged actor also reads who of the nearest people ignores the robot
+    (its actions move with the flags), the critic too; without ``train.privileged_actor`` it is refused, naming both."""
+    cfg = small_cfg(privileged_actor=True, actor_sees_attention=True)
+    assert cfg["obs_groups"]["actor"] == ["depth", "state", "waypoints", "contact", "privileged", "attention"]
+    assert cfg["obs_groups"]["critic"] == ["depth", "state", "waypoints", "contact", "privileged", "attention"]
+    runner = make_runner(env=SyntheticNavEnv(height=30, width=40, history=3, privileged_dim=20), cfg=cfg)
+    actor, critic = runner.alg.actor, runner.alg.critic
+    assert actor.obs_dim == 9 + 10 + 6 + 20 + 8 and critic.obs_dim == actor.obs_dim
+    obs = runner.env.get_observations()
+    other = obs.clone()
+    other["attention"] = 1.0 - other["attention"]
+    with torch.no_grad():
+        assert not torch.allclose(actor(obs), actor(other))
+    runner.learn(1)
+    with pytest.raises(Exception, match="train.actor_sees_attention=true needs train.privileged_actor=true"):
+        TrainConfig(actor_sees_attention=True).validate()
+    with pytest.raises(Exception, match="train.actor_sees_attention"):
+        TrainConfig(privileged_actor=True, actor_sees_attention="true").validate()
+
+
 def test_image_only_set_does_not_crash_normalizer():
     env = SyntheticNavEnv()
     cfg = small_cfg()

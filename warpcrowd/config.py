@@ -586,6 +586,10 @@ class TrainConfig(_Validated):
     # the hidden cause of most failures ("What limits the shipped policy"), given to the value function only, so
     # it can price an encounter before its outcome. The actor, and so the deployed policy, never reads it.
     critic_sees_attention: bool = False
+    # The privileged actor also reads the ``attention`` group: which of the nearest people (the privileged group's
+    # slots, in its order) ignore the robot. An upper bound on a sensor that tells them apart before contact (gaze
+    # or head pose from a colour camera); not deployable. Needs ``privileged_actor`` (the flags are per slot).
+    actor_sees_attention: bool = False
     # Mirror symmetry (warpcrowd.mirror through rsl-rl's Symmetry extension; Mittal et al., ICRA 2024): every
     # mini-batch also holds its mirror image (the same transitions reflected: a crowd that keeps to the other
     # side), and / or a loss on the actor's disagreement with its own mirror image, weighted by mirror_loss_coef
@@ -612,6 +616,10 @@ class TrainConfig(_Validated):
         _check_bool("train.mixed_precision", self.mixed_precision)
         _check_bool("train.privileged_actor", self.privileged_actor)
         _check_bool("train.critic_sees_attention", self.critic_sees_attention)
+        _check_bool("train.actor_sees_attention", self.actor_sees_attention)
+        if self.actor_sees_attention and not self.privileged_actor:
+            raise ConfigError("train.actor_sees_attention=true needs train.privileged_actor=true: the attention flags "
+                              "name the privileged group's nearest-people slots and mean nothing without them")
         _check_bool("train.mirror_augmentation", self.mirror_augmentation)
         _check("train.mirror_loss_coef", self.mirror_loss_coef, 0.0, 100.0)
         if not (isinstance(self.hidden_dims, (tuple, list)) and 1 <= len(self.hidden_dims) <= 8):

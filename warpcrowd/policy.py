@@ -451,17 +451,21 @@ def make_runner_cfg(
     Group names only; their dimensions are read from the environment's first observation TensorDict when
     the runner builds the models. ``aux_targets`` must not be in either set (the critic could use it as a
     privileged input, but by default it sees only the ``privileged`` group on top of the actor's inputs).
-    ``obs_groups_actor`` defaults to ``ACTOR_GROUPS``, plus ``privileged`` with ``train_cfg.privileged_actor``;
-    ``obs_groups_critic`` to ``CRITIC_GROUPS``, plus ``attention`` with ``train_cfg.critic_sees_attention``.
+    ``obs_groups_actor`` defaults to ``ACTOR_GROUPS``, plus ``privileged`` with ``train_cfg.privileged_actor`` and
+    ``attention`` with ``train_cfg.actor_sees_attention``;
+    ``obs_groups_critic`` to ``CRITIC_GROUPS``, plus ``attention`` with ``train_cfg.critic_sees_attention`` or
+    ``train_cfg.actor_sees_attention``.
     The network's size is ``train_cfg.hidden_dims`` / ``train_cfg.feature_dim`` (``--set train.hidden_dims=...``).
     """
     if not isinstance(train_cfg, TrainConfig):
         raise TypeError(f"train_cfg must be a TrainConfig, got {type(train_cfg).__name__}")
     train_cfg.validate()
     if obs_groups_actor is None:
-        obs_groups_actor = ACTOR_GROUPS + (("privileged",) if train_cfg.privileged_actor else ())
+        obs_groups_actor = ACTOR_GROUPS + (("privileged",) if train_cfg.privileged_actor else ()) \
+            + (("attention",) if train_cfg.actor_sees_attention else ())
     if obs_groups_critic is None:
-        obs_groups_critic = CRITIC_GROUPS + (("attention",) if train_cfg.critic_sees_attention else ())
+        sees = train_cfg.critic_sees_attention or train_cfg.actor_sees_attention   # the critic knows what the actor knows
+        obs_groups_critic = CRITIC_GROUPS + (("attention",) if sees else ())
     if AUX_TARGETS_KEY in obs_groups_actor:
         raise ValueError(f"{AUX_TARGETS_KEY!r} is a label, not an actor input")
     if not (0.0 < init_std < 10.0):

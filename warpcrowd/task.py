@@ -19,9 +19,10 @@ Observation groups (fresh tensors each step; rsl-rl keeps references):
                        contact / 4, impulse [N s] / 10, wall force ratio — what Bumpybot's torque-sensing
                        wheels measure
   privileged (N, 34)   critic only: 8 nearest people (robot-frame position and velocity), ratio, count
+                       (the actor too with ``train.privileged_actor``: a teacher, not deployable)
   attention (N, 8)     1 where the privileged group's person (same order) ignores the robot (an inattentive
                        walker), else 0 (also an empty slot); read by the critic with ``train.critic_sees_attention``,
-                       never by the actor
+                       by the privileged actor and the critic with ``train.actor_sees_attention`` (not deployable)
   aux_targets (N, 3)   wall left, wall right, nearest human in view, normalised by their caps
 """
 
