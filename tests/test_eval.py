@@ -416,6 +416,40 @@ def test_dwa_drives_at_top_speed_when_alone_and_leaves_the_line_of_an_oncoming_w
     assert torch.all(min_gap(chosen) > 0.0)                          # what it chose passes the walker
 
 
+def test_dwa_oracle_keeps_its_wider_clearance_only_for_who_ignores_the_robot(small_env, monkeypatch):
+    """``inattentive_margin_m``: a person standing 0.6 m (rim to footprint) beside the robot's straight line is
+    outside dwa's 0.4 m clearance. Told that this person ignores the robot and given 1.0 m for such people, the
+    oracle passes them wider than plain dwa does; told nobody ignores it, it commands exactly what plain dwa does."""
+    env = small_env
+    plain = make_baseline("dwa", env)
+    oracle = make_baseline("dwa", env, inattentive_margin_m=1.0)
+    pose, vel, heading, _ = plain.target()
+    N = env.num_envs
+    e = torch.stack([torch.cos(heading), torch.sin(heading)], -1)
+    side = torch.stack([-e[:, 1], e[:, 0]], -1)
+    ped_xy = torch.zeros(N, 1, 2)
+    ped_xy[:, 0] = pose[:, :2] + 1.2 * e + (0.6 + plain.robot_radius + PED_FOOTPRINT_RADIUS_M) * side
+    ped_v = torch.zeros(N, 1, 2)
+    someone = torch.ones(N, 1, dtype=torch.bool)
+    monkeypatch.setattr(env, "pedestrian_state", lambda: (ped_xy, ped_v, someone))
+
+    def passing_gap(a):                     # the chosen command's closest pass of that person over the horizon
+        speed = (a[:, 0] + 1.0) / 2.0 * plain.v_max
+        theta = pose[:, 2] + math.pi * a[:, 1]
+        vc = torch.stack([speed * torch.cos(theta), speed * torch.sin(theta)], -1)[:, None, :]
+        traj = plain.rollout(pose[:, :2], vel[:, :2], vc)[:, 0]
+        return (torch.linalg.norm(traj - ped_xy[:, 0, None, :], dim=-1)
+                - plain.robot_radius - PED_FOOTPRINT_RADIUS_M).amin(-1)
+
+    a_plain = plain()
+    monkeypatch.setattr(oracle, "ignores_robot", lambda: torch.zeros(N, 1, dtype=torch.bool))
+    assert torch.equal(oracle(), a_plain)
+    monkeypatch.setattr(oracle, "ignores_robot", lambda: torch.ones(N, 1, dtype=torch.bool))
+    assert torch.all(passing_gap(oracle()) > passing_gap(a_plain) + 0.05)
+    with pytest.raises(ValueError, match="inattentive_margin_m=0 outside the allowed range"):
+        make_baseline("dwa", env, inattentive_margin_m=0)
+
+
 def test_baseline_parameters_are_checked(small_env):
     with pytest.raises(ValueError, match="margin_m=-1 outside the allowed range"):
         make_baseline("dwa", small_env, margin_m=-1)

@@ -41,6 +41,7 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
+from kernels.crowd import FLAG_INATTENTIVE
 from warpcrowd.planner import PathGeometry
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
 
@@ -232,17 +233,25 @@ class DWABaseline(_PathFollower):
     box, is commanded. It knows every person's position *and velocity*, including those behind it and
     those no camera sees: not a deployable controller, but a bound on what avoiding people who walk in
     straight lines can buy in this crowd.
+
+    ``inattentive_margin_m`` (off by default) also tells it who ignores the robot (the crowd model's inattentive
+    flag, as the ``attention`` observation group): their clearance is this instead of ``margin_m``. An oracle
+    no sensor here has, for asking whether knowing who will not give way helps a planner that already knows
+    where everyone is and where they walk.
     """
 
     name = "dwa"
 
     def __init__(self, env, speeds_mps=DWA_SPEEDS_MPS, headings: int = DWA_HEADINGS, horizon_s: float = DWA_HORIZON_S,
                  margin_m: float = DWA_MARGIN_M, urgency_s: float = DWA_URGENCY_S,
-                 people_weight: float = DWA_PEOPLE_WEIGHT, **kw):
+                 people_weight: float = DWA_PEOPLE_WEIGHT, inattentive_margin_m: float | None = None, **kw):
         super().__init__(env, **kw)
         _check_param(self.name, "headings", headings, 1, 360)
         _check_param(self.name, "horizon_s", horizon_s, 0.1, 10.0)
         _check_param(self.name, "margin_m", margin_m, 0.01, 5.0)
+        if inattentive_margin_m is not None:
+            _check_param(self.name, "inattentive_margin_m", inattentive_margin_m, 0.01, 5.0)
+        self.inattentive_margin = None if inattentive_margin_m is None else float(inattentive_margin_m)
         _check_param(self.name, "urgency_s", urgency_s, 0.01, 100.0)
         _check_param(self.name, "people_weight", people_weight, 0.0, 1e4)
         speeds = list(speeds_mps) if isinstance(speeds_mps, (list, tuple)) else [speeds_mps]
@@ -261,6 +270,10 @@ class DWABaseline(_PathFollower):
         cand = torch.stack([spd[:, None] * torch.cos(ang), spd[:, None] * torch.sin(ang)], -1).reshape(-1, 2)
         self.cand_local = torch.cat([torch.zeros(1, 2, device=dev), cand], 0)
         self.t = torch.arange(1, DWA_STEPS + 1, device=dev, dtype=torch.float32) * (float(horizon_s) / DWA_STEPS)
+
+    def ignores_robot(self) -> torch.Tensor:
+        """(N, P) bool: which crowd slots the reset drew as ignoring the robot (the oracle's knowledge)."""
+        return (wp.to_torch(self.env.world.ped_flags) & FLAG_INATTENTIVE) != 0
 
     def rollout(self, xy, v, vc):
         """Robot positions (N, K, T, 2) when the velocity ``v`` (N, 2) moves to each candidate ``vc`` (N, K, 2)
@@ -292,7 +305,11 @@ class DWABaseline(_PathFollower):
             - self.robot_radius - PED_FOOTPRINT_RADIUS_M                            # (N, K, T, P)
         gap = torch.where(active[:, None, None, :], gap, torch.full_like(gap, 1e3))
         urgency = 1.0 / (1.0 + self.t / self.urgency)                             # sooner costs more
-        near = (self.margin - gap).clamp(min=0.0) / self.margin                    # 0 .. 1 (touching)
+        margin = torch.full_like(active, self.margin, dtype=gap.dtype)           # (N, P) clearance per person
+        if self.inattentive_margin is not None:
+            margin = torch.where(self.ignores_robot(), self.inattentive_margin, margin)
+        margin = margin[:, None, None, :]
+        near = (margin - gap).clamp(min=0.0) / margin                               # 0 .. 1 (touching)
         people_cost = (near.amax(dim=3) * urgency).amax(dim=2)                      # (N, K)
         # boxes (walls, obstacles): the rim inside a box or closer than the wall margin
         N, K, T, _ = traj.shape
