@@ -445,7 +445,11 @@ def test_dwa_oracle_keeps_its_wider_clearance_only_for_who_ignores_the_robot(sma
     monkeypatch.setattr(oracle, "ignores_robot", lambda: torch.zeros(N, 1, dtype=torch.bool))
     assert torch.equal(oracle(), a_plain)
     monkeypatch.setattr(oracle, "ignores_robot", lambda: torch.ones(N, 1, dtype=torch.bool))
-    assert torch.all(passing_gap(oracle()) > passing_gap(a_plain) + 0.05)
+    # in the worlds where no wall is within the rollout's reach (plain dwa drives straight at top speed; a wall
+    # near the line leaves fewer ways around, and there the wider berth can tip the choice elsewhere)
+    free = (a_plain[:, 0] + 1.0) / 2.0 * plain.v_max > plain.v_max - 1e-3
+    assert bool(free.any())
+    assert torch.all(passing_gap(oracle())[free] > passing_gap(a_plain)[free] + 0.05)
     with pytest.raises(ValueError, match="inattentive_margin_m=0 outside the allowed range"):
         make_baseline("dwa", env, inattentive_margin_m=0)
 
