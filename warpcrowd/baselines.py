@@ -41,7 +41,6 @@ import torch
 import warp as wp
 from tensordict import TensorDict
 
-from kernels.crowd import FLAG_INATTENTIVE
 from warpcrowd.planner import PathGeometry
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M
 
@@ -273,7 +272,7 @@ class DWABaseline(_PathFollower):
 
     def ignores_robot(self) -> torch.Tensor:
         """(N, P) bool: which crowd slots the reset drew as ignoring the robot (the oracle's knowledge)."""
-        return (wp.to_torch(self.env.world.ped_flags) & FLAG_INATTENTIVE) != 0
+        return self.env.ignores_robot()
 
     def rollout(self, xy, v, vc):
         """Robot positions (N, K, T, 2) when the velocity ``v`` (N, 2) moves to each candidate ``vc`` (N, K, 2)

@@ -169,6 +169,11 @@ class WarpCrowdEnv(VecEnv):
         fb = self._ped_first_body_idx
         return bq[fb][..., :2], bqd[fb][..., :2], wp.to_torch(self.world.ped_active).bool()
 
+    def ignores_robot(self) -> torch.Tensor:
+        """(N, P) bool per crowd slot: drawn as ignoring the robot (``FLAG_INATTENTIVE``; a standing person too,
+        who then does not give way). What the ``attention`` group and dwa's oracle read."""
+        return (wp.to_torch(self.world.ped_flags) & FLAG_INATTENTIVE) != 0
+
     def crowd_class_counts(self) -> dict:
         """Per world (N,), how many of the episode's people the reset drew of each crowd class, in
         ``evaluation.person_class``'s order (standing first, then inattentive, else attentive): ``num_standing``,
@@ -455,8 +460,7 @@ class WarpCrowdEnv(VecEnv):
         if k < NUM_NEAREST:
             priv = torch.cat([priv, torch.zeros(N, 4 * (NUM_NEAREST - k), device=self.device)], 1)
         priv = torch.cat([priv, contact[:, :1], contact[:, 3:4]], 1)
-        inattentive = (wp.to_torch(w.ped_flags) & FLAG_INATTENTIVE) != 0
-        attention = torch.where(far[..., 0], False, inattentive.gather(1, ni)).float()
+        attention = torch.where(far[..., 0], False, self.ignores_robot().gather(1, ni)).float()
         if k < NUM_NEAREST:
             attention = torch.cat([attention, torch.zeros(N, NUM_NEAREST - k, device=self.device)], 1)
         return TensorDict({
