@@ -49,13 +49,14 @@ class SyntheticNavEnv(VecEnv):
     """
 
     def __init__(self, num_envs=4, height=24, width=32, history=4, privileged_dim=36,
-                 max_episode_length=12, seed=0, inplace=False, record=False):
+                 max_episode_length=12, seed=0, inplace=False, record=False, expert=False):
         self.num_envs, self.num_actions = num_envs, 3
         self.max_episode_length = max_episode_length
         self.device = "cpu"
         self.cfg = {"synthetic": True}
         self.h, self.w, self.k, self.p = height, width, history, privileged_dim
         self.inplace, self.record = inplace, record
+        self.expert = expert        # an "expert_actions" group: the opposite of what the reward wants (-target)
         self.gen = torch.Generator().manual_seed(seed)
         self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long)
         self.walls = self._rand(num_envs, 2) * 0.9 + 0.05          # left, right wall depth in [0.05, 0.95]
@@ -95,6 +96,8 @@ class SyntheticNavEnv(VecEnv):
             "attention": (self._rand(n, 8) < 0.2).float(),
             "aux_targets": self._aux_targets(self.depth),
         }
+        if self.expert:
+            groups["expert_actions"] = -self.target.clone()
         if self.inplace:
             if not hasattr(self, "_buffers"):
                 self._buffers = {k: v.clone() for k, v in groups.items()}
@@ -319,6 +322,65 @@ def test_desired_kl_sets_how_far_one_iteration_moves_the_policy():
     for bad in (0.0, -0.01, 2.0, float("nan"), "0.01"):
         with pytest.raises(Exception, match="train.desired_kl"):
             TrainConfig(desired_kl=bad).validate()
+
+
+def _imitation_run(coef: float, iterations: int = 12, decay: int = 0):
+    """Train on the synthetic env whose expert commands the opposite of what the reward pays for; return the
+    logged losses and the actor's final mean squared distance from the expert on fresh observations."""
+    cfg = small_cfg(imitation_coef=coef, imitation_iterations=decay, num_learning_epochs=3, num_steps_per_env=12)
+    env = SyntheticNavEnv(num_envs=8, seed=2, expert=True)
+    runner = make_runner(env=env, cfg=cfg, seed=2)
+    logged = []
+    update = runner.alg.update
+
+    def recording_update():
+        d = update()
+        logged.append(d)
+        return d
+
+    runner.alg.update = recording_update
+    runner.learn(iterations)
+    obs = SyntheticNavEnv(num_envs=64, seed=9, expert=True).get_observations()
+    with torch.inference_mode():
+        mean = runner.get_inference_policy()(obs)
+    return logged, float((mean - obs["expert_actions"]).pow(2).mean())
+
+
+def test_imitation_loss_pulls_the_actor_toward_the_expert_against_the_reward():
+    """``train.imitation_coef``: the MSE to the expert's actions joins the PPO loss. The synthetic expert commands
+    -target while the reward pays for +target, so PPO alone moves the actor away from the expert and only the
+    imitation term can bring it closer."""
+    logged, mse_on = _imitation_run(5.0)
+    _, mse_off = _imitation_run(0.0)
+    curve = [d["imitation"] for d in logged]
+    print(f"imitation MSE first->last: {curve[0]:.3f}->{curve[-1]:.3f}; held-out MSE to the expert: coef=5 "
+          f"{mse_on:.3f}, coef=0 {mse_off:.3f}")
+    assert curve[-1] < 0.5 * curve[0]
+    assert mse_on < 0.5 * mse_off
+    assert all(d["imitation_weight"] == 5.0 for d in logged)      # imitation_iterations=0: constant
+
+
+def test_imitation_weight_decays_linearly_and_resumes_where_it_was(tmp_path):
+    logged, _ = _imitation_run(2.0, iterations=6, decay=4)
+    assert [d["imitation_weight"] for d in logged] == pytest.approx([2.0, 1.5, 1.0, 0.5, 0.0, 0.0])
+    cfg = small_cfg(imitation_coef=2.0, imitation_iterations=4)
+    runner = make_runner(env=SyntheticNavEnv(expert=True), cfg=cfg, log_dir=tmp_path)
+    runner.learn(2)                                      # iterations 0, 1; model_1.pt after the second
+    runner.save(str(tmp_path / "model_1.pt"))
+    resumed = make_runner(env=SyntheticNavEnv(expert=True), cfg=cfg)
+    resumed.load(str(tmp_path / "model_1.pt"))
+    assert resumed.alg.updates_done == 2 and resumed.alg.imitation_weight() == pytest.approx(1.0)
+
+
+def test_imitation_needs_the_expert_group_and_keeps_it_out_of_the_actor():
+    with pytest.raises(ValueError, match="expert_actions"):
+        make_runner(cfg=small_cfg(imitation_coef=1.0))               # the env computes no expert_actions
+    cfg = make_runner_cfg(TrainConfig(imitation_coef=1.0), obs_groups_actor=("depth", "state", "expert_actions"))
+    with pytest.raises(ValueError, match="leak"):
+        make_runner(env=SyntheticNavEnv(expert=True), cfg=cfg)
+    for field, bad in (("imitation_coef", -1.0), ("imitation_iterations", 1.5), ("imitation_margin_m", 0.0)):
+        with pytest.raises(Exception, match=f"train.{field}"):
+            TrainConfig(**{field: bad}).validate()
 
 
 def test_mixed_precision_update_runs():

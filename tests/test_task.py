@@ -512,3 +512,36 @@ def test_training_log_reports_the_share_of_walkers_who_ignore_the_robot():
     after = env.crowd_class_counts()
     assert not torch.equal(after["num_inattentive"][d], before["num_inattentive"][d])   # the reset redrew them
     assert float(env._log_sum["inattentive_share"] / env._log_cnt["inattentive_share"]) == pytest.approx(float(own))
+
+
+def test_expert_actions_label_the_state_observed_and_train_the_actor(tmp_path):
+    """``train.imitation_coef`` > 0: every observation carries what dwa at ``train.imitation_margin_m`` commands in
+    that state (a separate dwa built on the same env after each step agrees exactly: the labels are not a step
+    late), stepping with them drives the robot (dwa's own actions move it toward the goal), one PPO iteration
+    logs the imitation loss, and the evaluation's config drops the labels (a training aid)."""
+    from warpcrowd.baselines import make_baseline
+    from warpcrowd.checkpoint import WarpCrowdRunner
+    from warpcrowd.policy import make_runner_cfg
+    from warpcrowd.task import WarpCrowdEnv
+    from warpcrowd.trained import protocol_base
+
+    cfg = small_cfg(num_envs=3, peds=6, density=0.5)
+    cfg.train.imitation_coef, cfg.train.imitation_margin_m = 1.0, 0.3
+    e = WarpCrowdEnv(cfg, render_depth=False)
+    check = make_baseline("dwa", e, margin_m=0.3)
+    obs = e.get_observations()
+    goal0 = obs["state"][:, 6].clone()
+    for _ in range(8):
+        assert torch.equal(obs["expert_actions"], check())
+        assert obs["expert_actions"].shape == (3, 3) and bool((obs["expert_actions"].abs() <= 1.0).all())
+        obs, _, _, _ = e.step(obs["expert_actions"])
+    assert bool((obs["state"][:, 6] < goal0 - 0.2).all())          # each robot came > 0.2 m closer to its goal
+    assert "expert_actions" not in WarpCrowdEnv(small_cfg(num_envs=2), render_depth=False).get_observations().keys()
+    assert protocol_base(cfg).train.imitation_coef == 0.0 and cfg.train.imitation_coef == 1.0
+    cfg.train.num_steps_per_env = 4
+    runner = WarpCrowdRunner(e, make_runner_cfg(cfg.train), log_dir=str(tmp_path), device="cpu")
+    logged = []
+    update = runner.alg.update
+    runner.alg.update = lambda: logged.append(update()) or logged[-1]
+    runner.learn(1)
+    assert logged[0]["imitation_weight"] == 1.0 and np.isfinite(logged[0]["imitation"])

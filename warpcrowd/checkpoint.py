@@ -460,6 +460,8 @@ class WarpCrowdRunner(OnPolicyRunner):
             raise CheckpointError(f"checkpoint {os.fspath(path)!r}: {type(e).__name__}: {e}") from e
         if load_iteration:
             self.current_learning_iteration = int(loaded["iter"])
+            if hasattr(self.alg, "updates_done"):     # PPOAux's imitation weight decays with the updates done
+                self.alg.updates_done = self.current_learning_iteration + 1
         if multiplier is not None:
             try:
                 constraint.load_state(multiplier)

@@ -590,6 +590,17 @@ class TrainConfig(_Validated):
     # slots, in its order) ignore the robot. An upper bound on a sensor that tells them apart before contact (gaze
     # or head pose from a colour camera); not deployable. Needs ``privileged_actor`` (the flags are per slot).
     actor_sees_attention: bool = False
+    # Learning from a planner on the policy's own states (DAgger's labels, Ross et al. 2011, kept inside PPO as an
+    # extra loss, as in DAPG, Rajeswaran et al. 2018): every step the environment also computes what the privileged
+    # dwa planner (warpcrowd.baselines, clearance ``imitation_margin_m``) would command in each world's state (the
+    # ``expert_actions`` group; not an input of any network), and every PPO mini-batch adds ``imitation_coef`` x the
+    # mean squared difference between the actor's mean action and it. The weight falls linearly to 0 over the first
+    # ``imitation_iterations`` PPO iterations (0: it stays). dwa, because at a 0.2 m clearance it is the strongest
+    # controller measured here above 1.0 p/m^2 (train/RESULTS.md, "Told who ignores the robot"); the student sees only
+    # its own sensors, so this asks how much of the planner's behaviour a depth policy can take over.
+    imitation_coef: float = 0.0
+    imitation_iterations: int = 0
+    imitation_margin_m: float = 0.2
     # Mirror symmetry (warpcrowd.mirror through rsl-rl's Symmetry extension; Mittal et al., ICRA 2024): every
     # mini-batch also holds its mirror image (the same transitions reflected: a crowd that keeps to the other
     # side), and / or a loss on the actor's disagreement with its own mirror image, weighted by mirror_loss_coef
@@ -620,6 +631,9 @@ class TrainConfig(_Validated):
         if self.actor_sees_attention and not self.privileged_actor:
             raise ConfigError("train.actor_sees_attention=true needs train.privileged_actor=true: the attention flags "
                               "name the privileged group's nearest-people slots and mean nothing without them")
+        _check("train.imitation_coef", self.imitation_coef, 0.0, 100.0)
+        _check("train.imitation_iterations", self.imitation_iterations, 0, 10**6, integer=True)
+        _check("train.imitation_margin_m", self.imitation_margin_m, 0.01, 5.0)
         _check_bool("train.mirror_augmentation", self.mirror_augmentation)
         _check("train.mirror_loss_coef", self.mirror_loss_coef, 0.0, 100.0)
         if not (isinstance(self.hidden_dims, (tuple, list)) and 1 <= len(self.hidden_dims) <= 8):

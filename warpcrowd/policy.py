@@ -54,6 +54,7 @@ from warpcrowd.config import TrainConfig
 ACTOR_GROUPS: tuple[str, ...] = ("depth", "state", "waypoints", "contact")
 CRITIC_GROUPS: tuple[str, ...] = ACTOR_GROUPS + ("privileged",)
 AUX_TARGETS_KEY = "aux_targets"
+EXPERT_ACTIONS_KEY = "expert_actions"   # the imitation loss's labels (train.imitation_coef; warpcrowd.task)
 AUX_DIM = 3  # nearest wall left, nearest wall right, nearest human in view (normalised to [0, 1])
 
 # Depth history (B, K, 48, 64) -> (B, 16, 22, 30) -> (B, 32, 10, 14) -> (B, 32, 4, 6) -> 768 -> bottleneck 64.
@@ -214,10 +215,17 @@ class PPOAux(PPO):
     measured and logged) and ``aux_targets_key`` (the observation group holding the targets). The targets
     ride along in the rollout storage like any group (rsl-rl stores every group of the TensorDict), but
     they must not be an input of the actor.
+
+    With ``imitation_coef`` > 0 every mini-batch also adds that weight x the mean squared difference between
+    the actor's mean action and the planner's (the ``imitation_key`` group, stored like the aux targets:
+    labels of the states the policy itself visited, as in DAgger); the weight falls linearly to 0 over the
+    first ``imitation_iterations`` updates (0: constant). ``updates_done`` counts them (``WarpCrowdRunner.load``
+    sets it on a resume).
     """
 
     def __init__(self, actor, critic, storage, *, aux_loss_coef: float = 1.0,
-                 aux_targets_key: str = AUX_TARGETS_KEY, **kwargs) -> None:
+                 aux_targets_key: str = AUX_TARGETS_KEY, imitation_coef: float = 0.0,
+                 imitation_iterations: int = 0, imitation_key: str = EXPERT_ACTIONS_KEY, **kwargs) -> None:
         super().__init__(actor, critic, storage, **kwargs)
         if self._raw_actor.is_recurrent:  # predict_aux would need the padded-trajectory masks
             raise NotImplementedError("PPOAux supports feed-forward actors only")
@@ -241,6 +249,30 @@ class PPOAux(PPO):
             raise ValueError(f"aux_loss_coef must be >= 0, got {aux_loss_coef}")
         self.aux_loss_coef = float(aux_loss_coef)
         self.aux_targets_key = aux_targets_key
+        if imitation_coef < 0 or imitation_iterations < 0:
+            raise ValueError(f"imitation_coef and imitation_iterations must be >= 0, got {imitation_coef}, "
+                             f"{imitation_iterations}")
+        if imitation_coef > 0:
+            if imitation_key not in storage.observations.keys():
+                raise ValueError(f"PPOAux: imitation_coef > 0 needs the {imitation_key!r} observation group (the "
+                                 "environment computes it with train.imitation_coef > 0); available: "
+                                 f"{list(storage.observations.keys())}")
+            if imitation_key in actor_inputs:
+                raise ValueError(f"PPOAux: {imitation_key!r} is an input of the actor; the expert's actions would "
+                                 "leak into the policy. Remove it from obs_groups['actor'].")
+            if storage.observations[imitation_key].shape[-1] != storage.actions.shape[-1]:
+                raise ValueError(f"PPOAux: {imitation_key!r} has {storage.observations[imitation_key].shape[-1]} "
+                                 f"values per env, the actions {storage.actions.shape[-1]}")
+        self.imitation_coef = float(imitation_coef)
+        self.imitation_iterations = int(imitation_iterations)
+        self.imitation_key = imitation_key
+        self.updates_done = 0
+
+    def imitation_weight(self) -> float:
+        """The imitation loss's weight in the coming update (linear decay to 0 over ``imitation_iterations``)."""
+        if self.imitation_iterations == 0:
+            return self.imitation_coef
+        return self.imitation_coef * max(0.0, 1.0 - self.updates_done / self.imitation_iterations)
 
     def _aux_loss(self, obs: TensorDict) -> torch.Tensor:
         pred = self.actor.predict_aux(obs)
@@ -255,6 +287,8 @@ class PPOAux(PPO):
         mean_surrogate_loss = 0
         mean_entropy = 0
         mean_aux_loss = 0.0  # [aux]
+        imitation_weight = self.imitation_weight()  # [aux] imitation
+        mean_imitation_loss = 0.0  # [aux] imitation
         # RND loss
         mean_rnd_loss = 0 if self.rnd else None
         # Symmetry loss
@@ -353,6 +387,11 @@ class PPOAux(PPO):
                 else:  # measured for the log only
                     with torch.no_grad():
                         aux_loss = self._aux_loss(aux_obs)
+                if self.imitation_coef > 0.0:  # [aux] imitation: the actor's mean (this forward pass) vs the planner
+                    imitation_loss = (self.actor.output_mean[:original_batch_size].float()  # [aux] imitation
+                                      - aux_obs[self.imitation_key].float()).pow(2).mean()  # [aux] imitation
+                    loss = loss + imitation_weight * imitation_loss  # [aux] imitation
+                    mean_imitation_loss += imitation_loss.item()  # [aux] imitation
 
                 # RND loss
                 rnd_loss = self.rnd.compute_loss(batch.observations[:original_batch_size]) if self.rnd else None  # type: ignore
@@ -420,6 +459,10 @@ class PPOAux(PPO):
             "entropy": mean_entropy,
             "aux": mean_aux_loss,  # [aux] logged as Loss/aux
         }
+        if self.imitation_coef > 0.0:  # [aux] imitation: Loss/imitation and the weight it had, Loss/imitation_weight
+            loss_dict["imitation"] = mean_imitation_loss / num_updates  # [aux] imitation
+            loss_dict["imitation_weight"] = imitation_weight  # [aux] imitation
+        self.updates_done += 1  # [aux] imitation
         if self.rnd:
             loss_dict["rnd"] = mean_rnd_loss
         if self.symmetry:
@@ -506,6 +549,9 @@ def make_runner_cfg(
             "share_cnn_encoders": False,  # shared encoders get two Adam steps per update in 5.5.1
             "aux_loss_coef": train_cfg.aux_loss_coef,
             "aux_targets_key": AUX_TARGETS_KEY,
+            "imitation_coef": train_cfg.imitation_coef,
+            "imitation_iterations": train_cfg.imitation_iterations,
+            "imitation_key": EXPERT_ACTIONS_KEY,
             "symmetry_cfg": {
                 "data_augmentation_func": "warpcrowd.mirror:augment",
                 "use_data_augmentation": bool(train_cfg.mirror_augmentation),

@@ -24,6 +24,8 @@ Observation groups (fresh tensors each step; rsl-rl keeps references):
                        walker), else 0 (also an empty slot); read by the critic with ``train.critic_sees_attention``,
                        by the privileged actor and the critic with ``train.actor_sees_attention`` (not deployable)
   aux_targets (N, 3)   wall left, wall right, nearest human in view, normalised by their caps
+  expert_actions (N, 3)  only with ``train.imitation_coef`` > 0: what the privileged dwa planner
+                       (``train.imitation_margin_m``) commands in this state, the label of the imitation loss
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from warpcrowd.config import WarpCrowdConfig
 from warpcrowd.constraint import ViolationMultiplier
 from warpcrowd.device import resolve_device
 from warpcrowd.planner import PathGeometry, build_episode_table
+from warpcrowd.policy import EXPERT_ACTIONS_KEY
 from warpcrowd.sensors import AuxLabels, DepthSensor
 from warpcrowd.shield import SeparationShield
 from warpcrowd.world import PED_FOOTPRINT_RADIUS_M, CrowdWorld
@@ -142,6 +145,11 @@ class WarpCrowdEnv(VecEnv):
         self.shield = SeparationShield(cfg, N, dev) if cfg.shield.enabled else None   # off by default
         self._shield_sum = torch.zeros((), device=dev)
         self._cam_yaw = torch.tensor(self.depth.rig.yaw_offsets_rad, dtype=torch.float32, device=dev)
+        self.expert = None                                # the imitation loss's labeller (train.imitation_coef)
+        if cfg.train.imitation_coef > 0.0:
+            from warpcrowd.baselines import make_baseline
+
+            self.expert = make_baseline("dwa", self, margin_m=cfg.train.imitation_margin_m)
         all_mask = torch.ones(N, dtype=torch.int32, device=dev)
         self._reset_worlds(all_mask)
         self._render_and_label(all_mask)
@@ -463,11 +471,14 @@ class WarpCrowdEnv(VecEnv):
         attention = torch.where(far[..., 0], False, self.ignores_robot().gather(1, ni)).float()
         if k < NUM_NEAREST:
             attention = torch.cat([attention, torch.zeros(N, NUM_NEAREST - k, device=self.device)], 1)
-        return TensorDict({
+        groups = {
             "depth": self.depth.history.clone(),
             "state": state, "waypoints": waypoints, "contact": contact, "privileged": priv, "attention": attention,
             "aux_targets": self.labels.labels_norm_torch.clone(),
-        }, batch_size=[N], device=self.device)
+        }
+        if self.expert is not None:
+            groups[EXPERT_ACTIONS_KEY] = self.expert()
+        return TensorDict(groups, batch_size=[N], device=self.device)
 
     # ------------------------------------------------------------------ convenience
     @property

@@ -43,12 +43,14 @@ def protocol_base(trained: WarpCrowdConfig | None) -> WarpCrowdConfig | None:
     but no domain randomisation (a training aid; the protocol's robot is the nominal one) and the protocol's crowd,
     not the one trained in (a policy trained among more inattentive walkers, or in mixed traffic, is tested in the
     crowd every other method is). ``--set randomization.*`` and ``--set crowd.*`` change them again, e.g. to
-    measure robustness to a slippery floor or left-hand traffic."""
+    measure robustness to a slippery floor or left-hand traffic. The imitation loss's planner labels
+    (``train.imitation_coef``) are a training aid too: an evaluation does not compute them."""
     if trained is None:
         return None
     cfg = copy.deepcopy(trained)
     cfg.randomization = RandomizationConfig()
     cfg.crowd = CrowdConfig()
+    cfg.train.imitation_coef = 0.0
     return cfg
 
 
