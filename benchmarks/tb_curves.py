@@ -22,7 +22,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TAGS = ("Episode/success", "Episode/violation", "Episode/goal_reached", "Episode/peak_force_N",
         "Episode/time_to_goal_s", "Episode/density_ppm2", "Episode/density_effective_ppm2", "Loss/aux",
         "Episode/offset_to_traffic_side_m", "Episode/inattentive_share", "Perf/total_fps", "Train/mean_reward",
-        "Constraint/multiplier", "Shield/active", "Loss/learning_rate", "Policy/mean_std")
+        "Constraint/multiplier", "Shield/active", "Loss/learning_rate", "Policy/mean_std", "Loss/imitation",
+        "Loss/imitation_weight")
 
 
 def read_curves(log_dir: str, every: int) -> dict:
