@@ -577,3 +577,27 @@ def test_inattentive_dose_recounts_an_old_file_from_its_trials_and_refuses_anoth
     old[2] = {**old[2], "num_pedestrians": old[2]["num_pedestrians"] + 1}
     with pytest.raises(SystemExit, match="not the same crowd"):
         dz.recount({"config": cfg.to_dict()}, old, num_envs=3)
+
+
+def test_imitation_gap_summary_against_hand_values():
+    """benchmarks/imitation_gap.py: per-action squared differences from the planner's labels, the student clamped to
+    [-1, 1] as the env executes it, and the commanded speeds split where the planner stands (a0 = -1: 0 m/s)."""
+    import torch
+
+    gap = _load("imitation_gap")
+    expert = torch.zeros(5, 2, 3)                    # T = 5 steps, N = 2 worlds
+    expert[:2, :, 0] = -1.0                          # the first two steps: dwa stands
+    student = expert.clone()
+    student[..., 1] += 0.5                           # heading off by 0.5 everywhere
+    student[:2, :, 0] = 3.0                          # drives at top speed where dwa stands (clamped to 1)
+    r = gap.gap_summary(student, expert, v_max=1.2)
+    assert r["per_action"]["heading"]["mse"] == pytest.approx(0.25)
+    assert r["per_action"]["camera"]["mse"] == 0.0
+    assert r["per_action"]["speed"]["mse"] == pytest.approx(4.0 * 2 / 5)      # (1 - (-1))^2 on 2 of 5 steps
+    assert r["mse"] == pytest.approx((0.25 + 1.6) / 3)
+    assert r["dwa_waits_share"] == pytest.approx(0.4)
+    w, d = r["where_dwa_waits"], r["where_dwa_drives"]
+    assert (w["steps"], w["speed_mps_policy"], w["speed_mps_dwa"]) == (4, pytest.approx(1.2), pytest.approx(0.0))
+    assert (d["steps"], d["speed_mps_policy"], d["speed_mps_dwa"]) == (6, pytest.approx(0.6), pytest.approx(0.6))
+    lo, hi = r["per_action"]["heading"]["mse_ci95"]
+    assert lo == pytest.approx(0.25) and hi == pytest.approx(0.25)             # every world alike: no spread
