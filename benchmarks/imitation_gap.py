@@ -11,6 +11,17 @@ ignored by a robot whose camera follows its motion) the mean squared difference 
 counts it, with a 95 % bootstrap interval over the worlds; and the commanded speed [m/s] of both where dwa waits
 (commands under ``WAIT_SPEED_MPS``) and where it drives. A policy never trained on the labels gives the gap that
 training with them has to close, and the split says which part of the planner's behaviour a student took over.
+
+    python benchmarks/imitation_gap.py --fit --num_envs 16 --steps 1500 --out benchmarks/results/imitation_fit_cpu.json
+
+``--fit`` asks whether the labels can be learned at all from what a privileged student reads. ``dwa`` drives the
+worlds itself (no cameras rendered; its own actions plus Gaussian noise of ``--noise``, so that states off its path
+are labelled too), every state is recorded with its label, and an MLP is fitted by least squares to the labels from
+(a) the ``state``, ``waypoints`` and ``contact`` groups (what the depth policy reads besides its cameras) and (b)
+those plus the ``privileged`` group (the 8 nearest people's positions and velocities). Worlds are split into
+training and held-out ones (3:1); reported is the held-out squared distance per action and its share of the labels'
+variance (1 - R^2). What (b) leaves is what a Gaussian mean of these inputs cannot take from ``dwa`` (the walls it
+avoids, people beyond the 8th, and the jumps of its argmax).
 """
 
 from __future__ import annotations
@@ -91,9 +102,80 @@ def measure(path: str, args) -> dict:
     return out
 
 
+def collect(args):
+    """(X_basic, X_privileged, Y, world) from dwa driving ``args.num_envs`` worlds for ``args.steps`` steps."""
+    import torch
+
+    from warpcrowd.config import CrowdConfig, WarpCrowdConfig
+    from warpcrowd.task import WarpCrowdEnv
+
+    cfg = WarpCrowdConfig(num_envs=args.num_envs, device=args.device, seed=args.seed,
+                          crowd=CrowdConfig(density_ppm2=args.density))
+    cfg.robot.heading_follows_motion = True
+    cfg.train.imitation_coef, cfg.train.imitation_margin_m = 1.0, args.margin_m
+    cfg.validate()
+    env = WarpCrowdEnv(cfg, render_depth=False)
+    g = torch.Generator(device="cpu").manual_seed(args.seed)
+    obs = env.get_observations()
+    xb, xp, y = [], [], []
+    for _ in range(args.steps):
+        basic = torch.cat([obs["state"], obs["waypoints"], obs["contact"]], 1)
+        xb.append(basic)
+        xp.append(torch.cat([basic, obs["privileged"]], 1))
+        y.append(obs["expert_actions"])
+        a = obs["expert_actions"] + args.noise * torch.randn(obs["expert_actions"].shape, generator=g)
+        obs, _, _, _ = env.step(a.clamp(-1.0, 1.0))
+    world = torch.arange(args.num_envs).repeat(args.steps)
+    return torch.cat(xb), torch.cat(xp), torch.cat(y), world, env.health_counters()
+
+
+def fit_mlp(x_train, y_train, x_test, y_test, epochs: int, seed: int = 0):
+    """Held-out squared distance per action of an ELU MLP (256, 256) fitted by Adam to the labels."""
+    import torch
+    import torch.nn as nn
+
+    torch.manual_seed(seed)
+    mu, sd = x_train.mean(0), x_train.std(0).clamp(min=1e-6)
+    net = nn.Sequential(nn.Linear(x_train.shape[1], 256), nn.ELU(), nn.Linear(256, 256), nn.ELU(),
+                        nn.Linear(256, y_train.shape[1]))
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    xt = (x_train - mu) / sd
+    for _ in range(epochs):
+        for idx in torch.randperm(len(xt)).split(512):
+            loss = (net(xt[idx]) - y_train[idx]).pow(2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    with torch.no_grad():
+        return (net((x_test - mu) / sd) - y_test).pow(2).mean(0)
+
+
+def fit_report(args) -> dict:
+    t0 = time.perf_counter()
+    xb, xp, y, world, health = collect(args)
+    test = world % 4 == 3
+    var = y[test].var(0)
+    out = {"samples_train": int((~test).sum()), "samples_test": int(test.sum()), "label_variance": {}, "fits": {},
+           "health": health, "density_ppm2": args.density, "noise": args.noise}
+    for k, name in enumerate(ACTION_NAMES):
+        out["label_variance"][name] = float(var[k])
+    for inputs, x in (("state_waypoints_contact", xb), ("plus_privileged", xp)):
+        mse = fit_mlp(x[~test], y[~test], x[test], y[test], args.epochs, args.seed)
+        out["fits"][inputs] = {name: {"mse": float(mse[k]), "unexplained_share": float(mse[k] / var[k])}
+                               for k, name in enumerate(ACTION_NAMES)}
+        print(f"{inputs}: held-out MSE " + ", ".join(f"{n} {float(mse[k]):.3f} ({100 * float(mse[k] / var[k]):.0f} % "
+                                                     f"of its variance)" for k, n in enumerate(ACTION_NAMES)), flush=True)
+    out["wall_s"] = round(time.perf_counter() - t0, 1)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", action="append", required=True, help="a checkpoint (repeat for several)")
+    p.add_argument("--checkpoint", action="append", default=[], help="a checkpoint (repeat for several)")
+    p.add_argument("--fit", action="store_true", help="fit the labels from dwa's own rollouts instead (see above)")
+    p.add_argument("--density", type=float, default=1.0, help="--fit: persons/m^2")
+    p.add_argument("--noise", type=float, default=0.2, help="--fit: std of the noise added to dwa's actions")
+    p.add_argument("--epochs", type=int, default=30, help="--fit: passes over the training samples")
     p.add_argument("--num_envs", type=int, default=16)
     p.add_argument("--steps", type=int, default=400, help="control steps per world (10 Hz)")
     p.add_argument("--margin_m", type=float, default=0.2, help="dwa's clearance (train.imitation_margin_m)")
@@ -106,6 +188,22 @@ def main(argv=None) -> int:
     for path in args.checkpoint:
         if not os.path.isfile(path):
             p.error(f"--checkpoint {path!r}: no such file")
+    meta = {"command": "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])]),
+            "date": datetime.date.today().isoformat(), "device": args.device}
+    if args.fit == bool(args.checkpoint):
+        p.error("give --checkpoint (one or more) or --fit, not both")
+    if args.fit:
+        if not (0.0 <= args.noise <= 1.0) or args.epochs < 1 or not (0.0 <= args.density <= 4.0):
+            p.error(f"--noise {args.noise} must be in [0, 1], --epochs {args.epochs} >= 1, --density {args.density} "
+                    "in [0, 4]")
+        if args.num_envs < 4:
+            p.error(f"--num_envs {args.num_envs}: --fit holds out every fourth world, so it needs >= 4")
+        report = fit_report(args)
+        if args.out:
+            with open(args.out, "w") as f:
+                json.dump({**meta, **report}, f, indent=1)
+            print(f"wrote {args.out}")
+        return 0
     runs = {}
     for path in args.checkpoint:
         r = measure(path, args)
@@ -119,8 +217,6 @@ def main(argv=None) -> int:
               f"m/s (dwa {fmt(w['speed_mps_dwa'])}); elsewhere {fmt(d['speed_mps_policy'])} (dwa "
               f"{fmt(d['speed_mps_dwa'])}); {r['wall_s']} s", flush=True)
     if args.out:
-        meta = {"command": "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])]),
-                "date": datetime.date.today().isoformat(), "device": args.device}
         with open(args.out, "w") as f:
             json.dump({**meta, "runs": runs}, f, indent=1)
         print(f"wrote {args.out}")

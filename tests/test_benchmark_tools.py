@@ -601,3 +601,23 @@ def test_imitation_gap_summary_against_hand_values():
     assert (d["steps"], d["speed_mps_policy"], d["speed_mps_dwa"]) == (6, pytest.approx(0.6), pytest.approx(0.6))
     lo, hi = r["per_action"]["heading"]["mse_ci95"]
     assert lo == pytest.approx(0.25) and hi == pytest.approx(0.25)             # every world alike: no spread
+
+
+def test_imitation_fit_learns_a_function_of_its_inputs_and_not_noise():
+    """imitation_gap.py --fit's regressor: a label that is a smooth function of the inputs is fitted to a small share
+    of its variance on held-out samples; a label independent of them is not (its held-out MSE stays near its variance)."""
+    import torch
+
+    gap = _load("imitation_gap")
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(3000, 6, generator=g)
+    y = torch.stack([torch.tanh(x[:, 0] - x[:, 1]), 0.5 * x[:, 2] * x[:, 3].sign(),
+                     torch.rand(3000, generator=g) * 2 - 1], 1)
+    mse = gap.fit_mlp(x[:2000], y[:2000], x[2000:], y[2000:], epochs=20)
+    share = mse / y[2000:].var(0)
+    assert share[0] < 0.15 and share[1] < 0.4          # seed 0: 0.08 and 0.29 (one network fits all three)
+    assert share[2] > 0.9
+    with pytest.raises(SystemExit):
+        gap.main(["--fit", "--checkpoint", __file__])          # one mode or the other
+    with pytest.raises(SystemExit):
+        gap.main(["--fit", "--num_envs", "2"])                 # every fourth world is held out
