@@ -72,15 +72,11 @@ def score(path: str, args) -> dict:
     import torch
 
     from warpcrowd.checkpoint import WarpCrowdRunner
-    from warpcrowd.config import ConfigError
     from warpcrowd.policy import make_runner_cfg
     from warpcrowd.task import WarpCrowdEnv
-    from warpcrowd.trained import checkpoint_cfg
+    from warpcrowd.trained import rollout_cfg
 
-    cfg = checkpoint_cfg(path)
-    if cfg is None:
-        raise ConfigError(f"--checkpoint {path!r} stores no warpcrowd config to roll it out in")
-    cfg.num_envs, cfg.device, cfg.seed = args.num_envs, args.device, args.seed
+    cfg = rollout_cfg(path, args.num_envs, args.device, args.seed)
     if args.max_pedestrians is not None:
         cfg.crowd.max_pedestrians = args.max_pedestrians
     cfg.validate()

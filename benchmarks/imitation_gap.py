@@ -77,12 +77,9 @@ def measure(path: str, args) -> dict:
 
     from warpcrowd.evaluation import load_policy
     from warpcrowd.task import WarpCrowdEnv
-    from warpcrowd.trained import checkpoint_cfg
+    from warpcrowd.trained import rollout_cfg
 
-    cfg = checkpoint_cfg(path)
-    if cfg is None:
-        raise SystemExit(f"imitation_gap.py: {path!r} stores no warpcrowd config to roll it out in")
-    cfg.num_envs, cfg.device, cfg.seed = args.num_envs, args.device, args.seed
+    cfg = rollout_cfg(path, args.num_envs, args.device, args.seed)
     cfg.train.imitation_coef, cfg.train.imitation_margin_m = 1.0, args.margin_m    # the env computes the labels
     cfg.validate()
     env = WarpCrowdEnv(cfg)

@@ -38,6 +38,17 @@ def checkpoint_cfg(path: str) -> WarpCrowdConfig | None:
     return cfg
 
 
+def rollout_cfg(path: str, num_envs: int, device: str | None, seed: int) -> WarpCrowdConfig:
+    """A checkpoint's own training config (its crowd, hallways, robot and rewards) resized to ``num_envs`` worlds on
+    ``device`` with ``seed``: for measuring a policy on its own states (benchmarks/critic_explained_variance.py,
+    benchmarks/imitation_gap.py), not for the protocol (:func:`protocol_base`). A ConfigError if it stores none."""
+    cfg = checkpoint_cfg(path)
+    if cfg is None:
+        raise ConfigError(f"--checkpoint {path!r} stores no warpcrowd config to roll it out in")
+    cfg.num_envs, cfg.device, cfg.seed = num_envs, device, seed
+    return cfg
+
+
 def protocol_base(trained: WarpCrowdConfig | None) -> WarpCrowdConfig | None:
     """The starting config of an evaluation (or a played trial) from a checkpoint's: the same robot and physics,
     but no domain randomisation (a training aid; the protocol's robot is the nominal one) and the protocol's crowd,
