@@ -4,7 +4,7 @@
         --num_envs 16 --steps 400 --out benchmarks/results/imitation_gap_cpu.json
 
 Each checkpoint's actor (its mean action, as evaluated) drives its training config's crowd and hallways
-(``warpcrowd.trained.checkpoint_cfg``, ``--num_envs`` worlds on ``--device``) for ``--steps`` control steps, while the
+(``warpcrowd.trained.rollout_cfg``, ``--num_envs`` worlds on ``--device``) for ``--steps`` control steps, while the
 env labels every state with what ``dwa`` at ``--margin_m`` commands there (the ``expert_actions`` group that
 ``train.imitation_coef`` trains on). Reported per action (speed, motion heading, camera turn; the camera action is
 ignored by a robot whose camera follows its motion) the mean squared difference from the label, as the imitation loss
@@ -166,6 +166,18 @@ def fit_report(args) -> dict:
     return out
 
 
+def provenance(args, argv) -> dict:
+    """The result file's card, driver, code state and command, as the other benchmark tools record them."""
+    from warpcrowd.device import code_state, machine_info, numerics_info
+
+    commit, dirty = code_state()
+    card, driver = machine_info(args.device)
+    return {"benchmark": "imitation_gap", "card": card, "driver": driver, "git_commit": commit, "git_dirty": dirty,
+            **({"numerics": numerics_info()} if args.device == "cpu" else {}), "device": args.device,
+            "command": "python benchmarks/imitation_gap.py " + shlex.join(sys.argv[1:] if argv is None else argv),
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", action="append", default=[], help="a checkpoint (repeat for several)")
@@ -185,8 +197,7 @@ def main(argv=None) -> int:
     for path in args.checkpoint:
         if not os.path.isfile(path):
             p.error(f"--checkpoint {path!r}: no such file")
-    meta = {"command": "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])]),
-            "date": datetime.date.today().isoformat(), "device": args.device}
+    meta = provenance(args, argv)
     if args.fit == bool(args.checkpoint):
         p.error("give --checkpoint (one or more) or --fit, not both")
     if args.fit:

@@ -108,7 +108,9 @@ class _PathFollower:
         _check_param(self.name, "cruise_speed_mps", cruise_speed_mps, 0.0, 5.0)
         _check_param(self.name, "lookahead_m", lookahead_m, 0.05, 10.0)
         self.env = env
-        self.geom = PathGeometry(env)
+        # the env's own (the task's path tables: the imitation labeller runs inside a training env); a new one
+        # for an env that has none
+        self.geom = getattr(env, "path_geometry", None) or PathGeometry(env)
         self.v_max = float(env.cfg.robot.max_speed_mps)
         self.cruise = min(float(cruise_speed_mps), self.v_max)
         self.lookahead = float(lookahead_m)
